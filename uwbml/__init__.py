@@ -1,0 +1,32 @@
+"""uwbml: simulate, detect, correct and evaluate UWB ranging errors.
+
+Sub-packages follow the layers of DESIGN.md: ``devices``, ``channel``, ``sim``,
+``io``, ``features`` ... Heavy pieces (torch, plotting) are imported lazily.
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+from .devices import DeviceProfile, get_device, list_devices
+from .errors import (
+    ConfigError,
+    DataValidationError,
+    SchemaError,
+    SimulationError,
+    UnknownDeviceError,
+    UwbmlError,
+)
+
+__all__ = [
+    "__version__",
+    "DeviceProfile",
+    "get_device",
+    "list_devices",
+    "ConfigError",
+    "DataValidationError",
+    "SchemaError",
+    "SimulationError",
+    "UnknownDeviceError",
+    "UwbmlError",
+]

@@ -1,0 +1,2 @@
+"""channel layer."""
+__all__: list[str] = []

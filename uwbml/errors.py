@@ -1,0 +1,45 @@
+"""The uwbml exception hierarchy.
+
+Every error a user can trigger with bad input derives from :class:`UwbmlError`
+and from the matching built-in (``ValueError``, ``KeyError``...), so callers can
+catch either.  Messages name the parameter, file, column or row at fault and say
+what was expected.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "UwbmlError",
+    "ConfigError",
+    "UnknownDeviceError",
+    "SchemaError",
+    "DataValidationError",
+    "SimulationError",
+]
+
+
+class UwbmlError(Exception):
+    """Base class of all uwbml errors."""
+
+
+class ConfigError(UwbmlError, ValueError):
+    """A configuration file or object is malformed or inconsistent."""
+
+
+class UnknownDeviceError(UwbmlError, KeyError):
+    """A device id that has no profile in ``configs/devices``."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; keep it readable
+        return str(self.args[0]) if self.args else "unknown device"
+
+
+class SchemaError(UwbmlError, ValueError):
+    """A table does not follow the data contract (missing column, wrong type)."""
+
+
+class DataValidationError(UwbmlError, ValueError):
+    """Values out of physical range (negative distance, NaN CIR, wrong CIR length)."""
+
+
+class SimulationError(UwbmlError, RuntimeError):
+    """The simulator cannot produce what was asked (e.g. an empty scene)."""

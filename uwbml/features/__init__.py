@@ -1,0 +1,2 @@
+"""features layer."""
+__all__: list[str] = []

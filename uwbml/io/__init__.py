@@ -1,0 +1,2 @@
+"""io layer."""
+__all__: list[str] = []
