@@ -31,9 +31,9 @@ link:
   processing_gain_db: 39.0        # pulse integration of the LRP burst
   detection_snr_db: 12.0
 diagnostics:
-  - {name: PEAK_AMPL, unit: "native (not dBm)", description: "peak CIR amplitude"}
-  - {name: LE_AMPL, unit: "native (not dBm)", description: "leading-edge amplitude"}
-  - {name: FP_INDEX, unit: taps, description: "leading-edge index"}
+  - {name: PEAK_AMPL, quantity: peak_amp, unit: "native (not dBm)", description: "peak CIR amplitude"}
+  - {name: LE_AMPL, quantity: le_amp, unit: "native (not dBm)", description: "leading-edge amplitude"}
+  - {name: FP_INDEX, quantity: fp_index, unit: taps, description: "leading-edge index"}
 antenna_delay_mean_s: 100.0e-9
 antenna_delay_spread_s: 0.15e-9
 crystal_ppm: 20

@@ -30,15 +30,16 @@ link:
   processing_gain_db: 41.0        # preamble accumulation; calibrated so LOS first-path SNR ~45 dB at 5 m
   detection_snr_db: 12.0
 diagnostics:
-  - {name: FP_AMPL1, unit: "accumulator magnitude", description: "magnitude at tap floor(FP_INDEX)+1 (UM reg 0x15)"}
-  - {name: FP_AMPL2, unit: "accumulator magnitude", description: "magnitude at tap floor(FP_INDEX)+2"}
-  - {name: FP_AMPL3, unit: "accumulator magnitude", description: "magnitude at tap floor(FP_INDEX)+3"}
-  - {name: CIR_PWR, unit: "accumulator power / 2^17", description: "channel impulse response power"}
-  - {name: RXPACC, unit: symbols, description: "preamble symbols accumulated"}
-  - {name: STD_NOISE, unit: "accumulator magnitude", description: "std of CIR noise seen by the LDE"}
-  - {name: FP_INDEX, unit: taps, description: "first path index (10.6 fixed point as a float)"}
-  - {name: RX_POWER, unit: dBm, description: "UM 4.7.2: 10 log10(C 2^17 / N^2) - A"}
-  - {name: FP_POWER, unit: dBm, description: "UM 4.7.1: 10 log10((F1^2+F2^2+F3^2)/N^2) - A"}
+  - {name: FP_AMPL1, quantity: fp_ampl1, unit: "accumulator magnitude", description: "magnitude at tap floor(FP_INDEX)+1 (UM reg 0x15)"}
+  - {name: FP_AMPL2, quantity: fp_ampl2, unit: "accumulator magnitude", description: "magnitude at tap floor(FP_INDEX)+2"}
+  - {name: FP_AMPL3, quantity: fp_ampl3, unit: "accumulator magnitude", description: "magnitude at tap floor(FP_INDEX)+3"}
+  - {name: CIR_PWR, quantity: cir_power, unit: "accumulator power / 2^17", description: "channel impulse response power"}
+  - {name: RXPACC, quantity: rxpacc, unit: symbols, description: "preamble symbols accumulated"}
+  - {name: STD_NOISE, quantity: noise_std, unit: "accumulator magnitude", description: "std of CIR noise seen by the LDE"}
+  - {name: FP_INDEX, quantity: fp_index, unit: taps, description: "first path index (10.6 fixed point as a float)"}
+  - {name: RX_POWER, quantity: rx_power_dbm, unit: dBm, description: "UM 4.7.2: 10 log10(C 2^17 / N^2) - A"}
+  - {name: FP_POWER, quantity: fp_power_dbm, unit: dBm, description: "UM 4.7.1: 10 log10((F1^2+F2^2+F3^2)/N^2) - A"}
+power_formula: {a_db: 121.74, quant_bits: 17, rxpacc: 120, rxpacc_jitter: 4}   # UM 4.7.1/4.7.2, PRF64
 antenna_delay_mean_s: 515.0e-9    # 16436 DW time units, the Decawave default (APS014)
 antenna_delay_spread_s: 0.15e-9   # unit-to-unit spread, about 4.5 cm of range
 crystal_ppm: 20

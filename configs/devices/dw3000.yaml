@@ -29,12 +29,13 @@ link:
   processing_gain_db: 41.0
   detection_snr_db: 12.0
 diagnostics:
-  - {name: PREAMBLE_POWER, unit: dBm, description: "10 log10(C 2^21 / N^2) + 6 D - A (DW3000 UM 4.7.2)"}
-  - {name: FP_POWER, unit: dBm, description: "first-path power (DW3000 UM 4.7.1)"}
-  - {name: PEAK_AMP, unit: "accumulator magnitude", description: "maximum CIR amplitude (Q20.2)"}
-  - {name: POA, unit: rad, description: "phase of arrival of the first path"}
-  - {name: RXPACC, unit: symbols, description: "preamble symbols accumulated"}
-  - {name: FP_INDEX, unit: taps, description: "first path index"}
+  - {name: PREAMBLE_POWER, quantity: rx_power_dbm, unit: dBm, description: "10 log10(C 2^21 / N^2) + 6 D - A (DW3000 UM 4.7.2)"}
+  - {name: FP_POWER, quantity: fp_power_dbm, unit: dBm, description: "first-path power (DW3000 UM 4.7.1)"}
+  - {name: PEAK_AMP, quantity: peak_amp, unit: "accumulator magnitude", description: "maximum CIR amplitude (Q20.2)"}
+  - {name: POA, quantity: poa_rad, unit: rad, description: "phase of arrival of the first path"}
+  - {name: RXPACC, quantity: rxpacc, unit: symbols, description: "preamble symbols accumulated"}
+  - {name: FP_INDEX, quantity: fp_index, unit: taps, description: "first path index"}
+power_formula: {a_db: 121.7, quant_bits: 21, rxpacc: 120, rxpacc_jitter: 4}    # deca_rsl.c (C0), PRF64 Ipatov
 antenna_delay_mean_s: 515.0e-9
 antenna_delay_spread_s: 0.15e-9
 crystal_ppm: 20

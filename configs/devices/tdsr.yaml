@@ -29,9 +29,9 @@ link:
   processing_gain_db: 40.0        # pulse integration (PII)
   detection_snr_db: 12.0
 diagnostics:
-  - {name: vPeak, unit: "unspecified (RangeNet)", description: "max |signal| in the leading-edge window"}
-  - {name: noise, unit: "unspecified (RangeNet)", description: "scaled noise before the leading edge"}
-  - {name: ledIndex, unit: samples, description: "leading-edge index in the scan"}
+  - {name: vPeak, quantity: peak_amp, unit: "unspecified (RangeNet)", description: "max |signal| in the leading-edge window"}
+  - {name: noise, quantity: noise_std, unit: "unspecified (RangeNet)", description: "scaled noise before the leading edge"}
+  - {name: ledIndex, quantity: fp_index, unit: samples, description: "leading-edge index in the scan"}
 antenna_delay_mean_s: 0.0
 antenna_delay_spread_s: 0.15e-9
 crystal_ppm: 20

@@ -24,6 +24,8 @@ __all__ = [
     "LinkBudget",
     "RadioMode",
     "DiagnosticSpec",
+    "PowerFormula",
+    "DIAGNOSTIC_QUANTITIES",
     "CIR_PERIOD_RTOL",
 ]
 
@@ -100,12 +102,47 @@ class RadioMode(_Frozen):
     source: str = ""
 
 
+#: quantities the simulator computes for every CIR; a profile maps them to native names
+DIAGNOSTIC_QUANTITIES = (
+    "fp_index",  # leading-edge index, fractional taps
+    "fp_ampl1",  # magnitude at floor(fp_index)+1 (native units)
+    "fp_ampl2",
+    "fp_ampl3",
+    "noise_std",  # std of the CIR noise (native units)
+    "peak_amp",  # maximum CIR magnitude (native units)
+    "peak_index",  # index of the maximum
+    "le_amp",  # magnitude at the leading-edge tap (native units)
+    "cir_power",  # sum of squared magnitudes / 2^quant_bits (Decawave CIR_PWR style)
+    "rxpacc",  # preamble symbols accumulated
+    "rx_power_dbm",  # vendor formula (needs power_formula)
+    "fp_power_dbm",
+    "poa_rad",  # phase of the first-path sample (complex CIRs)
+)
+
+
 class DiagnosticSpec(_Frozen):
     """A diagnostic the chip reports, with its native name and unit."""
 
     name: str
     unit: str
+    quantity: str = Field(description="which simulated quantity it is (DIAGNOSTIC_QUANTITIES)")
     description: str = ""
+
+    @field_validator("quantity")
+    @classmethod
+    def _known(cls, v: str) -> str:
+        if v not in DIAGNOSTIC_QUANTITIES:
+            raise ValueError(f"unknown diagnostic quantity {v!r}; expected one of {DIAGNOSTIC_QUANTITIES}")
+        return v
+
+
+class PowerFormula(_Frozen):
+    """Decawave-style power estimate ``10 log10(C 2^Q / N^2) - A`` (DW1000 UM 4.7)."""
+
+    a_db: float = Field(description="A: 121.74 (DW1000 PRF64), 113.77 (PRF16), 121.7 (DW3000)")
+    quant_bits: int = Field(description="Q: 17 (DW1000), 21 (DW3000 C0)")
+    rxpacc: int = Field(gt=0, description="nominal preamble symbols accumulated (N)")
+    rxpacc_jitter: int = Field(default=0, ge=0, description="N varies uniformly by +- this")
 
 
 class DeviceProfile(_Frozen):
@@ -135,6 +172,7 @@ class DeviceProfile(_Frozen):
     toa: ToaEstimatorConfig
     link: LinkBudget
     diagnostics: tuple[DiagnosticSpec, ...]
+    power_formula: PowerFormula | None = None
     antenna_delay_mean_s: float = Field(description="nominal antenna delay (per unit, TX+RX)")
     antenna_delay_spread_s: float = Field(ge=0, description="std of antenna delay across units")
     crystal_ppm: float = Field(ge=0, description="crystal tolerance, +- ppm")
@@ -208,3 +246,14 @@ class DeviceProfile(_Frozen):
 
     def check_cir_period(self, period_ns: float) -> bool:
         return bool(np.isclose(period_ns, self.cir_period_ns, rtol=CIR_PERIOD_RTOL))
+
+    @property
+    def pulse_sigma_s(self) -> float:
+        """Std of the Gaussian pulse envelope whose X-dB bandwidth is ``pulse_bandwidth_hz``.
+
+        Amplitude spectrum ``exp(-f^2 / (2 s_f^2))`` is X dB down at half the
+        bandwidth: ``s_f = (B/2) / sqrt(X ln(10) / 10)``; ``s_t = 1 / (2 pi s_f)``.
+        """
+        x = self.bandwidth_definition_db
+        s_f = 0.5 * self.pulse_bandwidth_hz / np.sqrt(x * np.log(10.0) / 10.0)
+        return 1.0 / (2.0 * np.pi * s_f)

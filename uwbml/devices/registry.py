@@ -6,7 +6,7 @@ per process (they are frozen).
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import yaml
@@ -34,7 +34,7 @@ def load_device_file(path: str | Path) -> DeviceProfile:
         raise ConfigError(f"invalid device config {path}:\n{exc}") from exc
 
 
-@lru_cache(maxsize=None)
+@cache
 def _all_profiles(directory: str) -> dict[str, DeviceProfile]:
     profiles: dict[str, DeviceProfile] = {}
     for f in sorted(Path(directory).glob("*.yaml")):

@@ -1,2 +1,25 @@
-"""features layer."""
-__all__: list[str] = []
+"""CIR features (P3 sec. 5.3 statistics, P4 sec. III-C LOS/NLOS features)."""
+
+from __future__ import annotations
+
+from .cir import (
+    CIR_STATISTICS_KEYS,
+    P4_FEATURE_KEYS,
+    P4_FEATURES,
+    CirKind,
+    cir_statistics,
+    feature_matrix,
+    p4_features,
+    significant_peaks,
+)
+
+__all__ = [
+    "CIR_STATISTICS_KEYS",
+    "P4_FEATURE_KEYS",
+    "P4_FEATURES",
+    "CirKind",
+    "cir_statistics",
+    "feature_matrix",
+    "p4_features",
+    "significant_peaks",
+]

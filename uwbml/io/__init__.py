@@ -1,2 +1,59 @@
-"""io layer."""
-__all__: list[str] = []
+"""The io layer: the data contract (Arrow schema), parquet files and shard datasets.
+
+See :mod:`uwbml.io.schema` for the contract and :mod:`uwbml.io.parquet` for
+files and shards; :mod:`uwbml.io.testing` builds small valid tables for tests.
+"""
+
+from __future__ import annotations
+
+from .parquet import (
+    MANIFEST_NAME,
+    ROW_GROUP_SIZE,
+    ShardWriter,
+    iter_shards,
+    read_dataset,
+    read_manifest,
+    read_parquet,
+    sha256_file,
+    shard_file_name,
+    write_parquet,
+)
+from .schema import (
+    CONDITIONS,
+    CONTRACT_VERSION,
+    EXTRA_PREFIXES,
+    NULLABLE_REQUIRED,
+    OPTIONAL_COLUMNS,
+    REQUIRED_COLUMNS,
+    SCHEMA,
+    check_columns,
+    is_extra_column,
+    to_arrow_table,
+    validate_table,
+    validated_table,
+)
+
+__all__ = [
+    "CONDITIONS",
+    "CONTRACT_VERSION",
+    "EXTRA_PREFIXES",
+    "NULLABLE_REQUIRED",
+    "OPTIONAL_COLUMNS",
+    "REQUIRED_COLUMNS",
+    "SCHEMA",
+    "check_columns",
+    "is_extra_column",
+    "to_arrow_table",
+    "validate_table",
+    "validated_table",
+    "MANIFEST_NAME",
+    "ROW_GROUP_SIZE",
+    "ShardWriter",
+    "iter_shards",
+    "read_dataset",
+    "read_manifest",
+    "read_parquet",
+    "sha256_file",
+    "shard_file_name",
+    "write_parquet",
+]

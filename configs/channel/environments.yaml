@@ -1,0 +1,17 @@
+# uwbml channel environments: an 802.15.4a S-V model (configs/channel/ieee802154a.yaml) plus
+# the two numbers uwbml adds to place a deterministic direct path in it.
+#
+# k0_db: Rician K-factor at 1 m (direct-path energy over diffuse energy).  Not a published
+#   value: calibrated once (experiments/calibrate_obstacles.py) so that simulated LOS ranging
+#   errors match thesis Table 3.3; the diffuse/direct ratio then grows as d^(2-n) with the
+#   model's path-loss exponent n (uwbml.channel.pathloss.multipath_to_direct_ratio_db).
+# shadowing_db: log-normal shadowing std of the whole link (802.15.4a sigma_S; CM3 uses the
+#   report's 1.9 dB that the reference code comments out).
+office_los:      {sv: office_los,      k0_db: 6.0, shadowing_db: 1.9}
+office_nlos:     {sv: office_nlos,     k0_db: -6.0, shadowing_db: 3.9}
+residential_los: {sv: residential_los, k0_db: 6.0, shadowing_db: 2.22}
+residential_nlos: {sv: residential_nlos, k0_db: -6.0, shadowing_db: 3.51}
+industrial_los:  {sv: industrial_los,  k0_db: 6.0, shadowing_db: 6.0}
+industrial_nlos: {sv: industrial_nlos, k0_db: -6.0, shadowing_db: 6.0}
+outdoor_los:     {sv: outdoor_los,     k0_db: 6.0, shadowing_db: 0.83}
+outdoor_nlos:    {sv: outdoor_nlos,    k0_db: -6.0, shadowing_db: 2.0}

@@ -1,0 +1,56 @@
+# Obstruction materials (uwbml.channel.obstacles.Material).
+# Physical starting points: excess delay t (sqrt(eps_r) - 1) with eps_r from ITU-R P.2040
+# (plasterboard ~2.9, concrete ~5.3, wood ~2.0, glass ~6.3 at 1-10 GHz); thicknesses from the
+# thesis P2 setup (gypsum 12.5 cm, concrete 29 cm).  Values marked "calibrated" are fitted once
+# by experiments/calibrate_obstacles.py to thesis Table 3.3 and then frozen here.
+materials:
+  drywall:
+    description: "gypsum wall between rooms, 12.5 cm (thesis sec. 3.2.4)"
+    reference_thickness_m: 0.125
+    excess_delay_m: {mean: 0.02, std: 0.01}
+    direct_attenuation_db: {mean: 3.0, std: 1.0}
+    multipath_delayed: true
+    multipath_attenuation_db: {mean: 3.0, std: 1.0}
+  concrete:
+    description: "concrete wall between rooms, 29 cm (thesis sec. 3.2.4)"
+    reference_thickness_m: 0.29
+    excess_delay_m: {mean: 0.38, std: 0.03}
+    direct_attenuation_db: {mean: 10.0, std: 2.0}
+    multipath_delayed: true
+    multipath_attenuation_db: {mean: 10.0, std: 2.0}
+  human:
+    description: "person standing in front of one node (thesis sec. 3.2.4)"
+    excess_delay_m: {mean: 0.0, std: 0.0}
+    direct_attenuation_db: {mean: 20.0, std: 5.0}
+    early_block_ns: 4.0
+    early_attenuation_db: {mean: 10.0, std: 3.0}
+    diffraction:
+      n_paths: 2
+      excess_delay_m: {mean: 0.25, std: 0.1}
+      relative_gain_db: {mean: -12.0, std: 3.0}
+  metal:
+    description: "metal surface (TV screen, fridge) on the direct path (P3 Table 2)"
+    excess_delay_m: {mean: 0.0, std: 0.0}
+    direct_attenuation_db: {mean: 35.0, std: 5.0}
+    early_block_ns: 3.0
+    early_attenuation_db: {mean: 12.0, std: 3.0}
+    diffraction:
+      n_paths: 2
+      excess_delay_m: {mean: 0.35, std: 0.15}
+      relative_gain_db: {mean: -12.0, std: 3.0}
+  wood:
+    description: "wooden door, 4 cm"
+    reference_thickness_m: 0.04
+    excess_delay_m: {mean: 0.017, std: 0.005}
+    direct_attenuation_db: {mean: 3.0, std: 1.0}
+    multipath_delayed: false
+  glass:
+    description: "window glass, 1 cm"
+    reference_thickness_m: 0.01
+    excess_delay_m: {mean: 0.015, std: 0.003}
+    direct_attenuation_db: {mean: 2.0, std: 1.0}
+  ndp:
+    description: "no direct path: the direct path is fully blocked (e.g. behind a metal cabinet)"
+    blocks_direct: true
+    early_block_ns: 3.0
+    early_attenuation_db: {mean: 10.0, std: 3.0}

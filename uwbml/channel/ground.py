@@ -1,0 +1,58 @@
+"""Ground reflection (two-ray) geometry and Fresnel reflection coefficients."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .pathloss import SPEED_OF_LIGHT_M_S
+
+__all__ = ["ground_reflection", "fresnel_reflection"]
+
+
+def fresnel_reflection(grazing_angle_rad, eps_r: complex, polarisation: str = "vertical") -> np.ndarray:
+    """Fresnel reflection coefficient of a half-space for a grazing angle psi.
+
+    ``Gamma_v = (eps sin psi - sqrt(eps - cos^2 psi)) / (eps sin psi + sqrt(eps - cos^2 psi))``,
+    ``Gamma_h = (sin psi - sqrt(eps - cos^2 psi)) / (sin psi + sqrt(eps - cos^2 psi))``
+    (e.g. Rappaport, Wireless Communications, sec. 4.5).  At grazing incidence both tend to -1.
+
+    >>> float(np.real(fresnel_reflection(0.0, 5.0)))
+    -1.0
+    """
+    psi = np.asarray(grazing_angle_rad, dtype=float)
+    s, c2 = np.sin(psi), np.cos(psi) ** 2
+    root = np.sqrt(eps_r - c2 + 0j)
+    if polarisation == "vertical":
+        return (eps_r * s - root) / (eps_r * s + root)
+    if polarisation == "horizontal":
+        return (s - root) / (s + root)
+    raise ValueError(f"polarisation must be 'vertical' or 'horizontal', got {polarisation!r}")
+
+
+def ground_reflection(
+    horizontal_distance_m,
+    height_a_m,
+    height_b_m,
+    *,
+    eps_r: complex = 5.0,
+    polarisation: str = "vertical",
+):
+    """Excess delay (s), amplitude ratio and grazing angle of the ground-reflected ray.
+
+    Returns
+    -------
+    excess_delay_s : ndarray
+        ``(sqrt(dh^2 + (ha+hb)^2) - sqrt(dh^2 + (ha-hb)^2)) / c``
+    gain : ndarray of complex
+        Reflected amplitude relative to the direct path: Fresnel coefficient
+        times the spreading ratio ``d_direct / d_reflected``.
+    grazing_angle_rad : ndarray
+    """
+    dh = np.asarray(horizontal_distance_m, dtype=float)
+    ha = np.asarray(height_a_m, dtype=float)
+    hb = np.asarray(height_b_m, dtype=float)
+    d_dir = np.hypot(dh, ha - hb)
+    d_ref = np.hypot(dh, ha + hb)
+    psi = np.arctan2(ha + hb, dh)
+    gam = fresnel_reflection(psi, eps_r, polarisation)
+    return (d_ref - d_dir) / SPEED_OF_LIGHT_M_S, gam * d_dir / np.maximum(d_ref, 1e-9), psi

@@ -1,0 +1,430 @@
+"""From propagation rays to what a chip reports: CIR, leading-edge TOA, diagnostics.
+
+Pipeline for a batch of links and one device (all vectorised over the batch):
+
+1. **Pulse shaping and sampling** (:func:`render_cir`): every ray is a copy of
+   the device pulse (Gaussian envelope of the profile's X-dB bandwidth, see
+   :attr:`DeviceProfile.pulse_sigma_s`) delayed by its propagation delay,
+   rotated by the carrier phase ``exp(-j 2 pi f_c tau)`` and sampled on the
+   device's CIR grid, with the true first path placed at the buffer index the
+   chip uses (profile ``toa.first_path_index``).  Coherent chips report the
+   complex baseband CIR; energy-detection chips (3db, BFSK) the mean energy of
+   the two tones; RF-sampling chips (TDSR) the real passband waveform.
+2. **Noise** at the SNR the link budget gives (:meth:`DeviceProfile.snr_per_tap_db`).
+3. **Leading-edge detection** (:func:`detect_first_path`): strongest sample,
+   back-search window, threshold ``max(NTM * noise, min_peak_ratio * peak)``,
+   linear interpolation of the crossing, minus the crossing lead calibrated at
+   a reference SNR (:func:`crossing_lead_taps`).  A direct path attenuated
+   below the threshold is skipped and a later path is taken: this is where NLOS
+   ranging errors come from (P3 sec. 5.2, thesis sec. 3.3.2).
+4. **Diagnostics** in native units (:func:`diagnostics`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..channel.link import LinkChannel
+from ..devices.profile import DeviceProfile
+from ..rng import RNGLike, as_generator
+
+__all__ = [
+    "CirBatch",
+    "render_cir",
+    "add_noise",
+    "detection_statistic",
+    "detect_first_path",
+    "crossing_lead_taps",
+    "noise_power_mw",
+    "tx_power_mw",
+    "ray_floor_gain",
+    "detect_in_window",
+    "simulate_direction",
+]
+
+
+def tx_power_mw(device: DeviceProfile) -> float:
+    return 10.0 ** ((device.link.tx_power_dbm + 2 * device.link.antenna_gain_dbi) / 10.0)
+
+
+def noise_power_mw(device: DeviceProfile) -> float:
+    """Noise power per CIR sample (mW), so that a path of power P has peak SNR P / noise."""
+    return 10.0 ** ((device.noise_floor_dbm - device.link.processing_gain_db) / 10.0)
+
+
+#: rays this far (dB) under the per-sample noise power are not rendered (< 5 % of the noise)
+RAY_FLOOR_DB = 13.0
+
+#: the pulse envelope is evaluated where it exceeds this fraction of its peak (-80 dB)
+PULSE_FLOOR = 1e-4
+
+
+def _half_width_taps(device: DeviceProfile) -> int:
+    reach = device.pulse_sigma_s * np.sqrt(2.0 * np.log(1.0 / PULSE_FLOOR))
+    return int(np.ceil(reach / device.cir_period_s))
+
+
+def render_cir(
+    channel: LinkChannel,
+    device: DeviceProfile,
+    first_path_index: np.ndarray,
+    *,
+    n_taps: int | None = None,
+    freq_offset_hz: float = 0.0,
+    kind: str | None = None,
+) -> np.ndarray:
+    """Noiseless CIR of every link, in sqrt(mW) (complex) or the RF waveform (real).
+
+    Parameters
+    ----------
+    channel : LinkChannel
+    device : DeviceProfile
+    first_path_index : ndarray of shape (n,)
+        Fractional buffer index at which the geometric time of flight lands.
+    n_taps : int, optional
+        Buffer length (default: the profile's).
+    freq_offset_hz : float
+        Carrier offset from the centre frequency (one BFSK tone).
+    kind : "complex_baseband" | "rf_real", optional
+        Default: ``rf_real`` for RF-sampling devices, complex otherwise.
+
+    Returns
+    -------
+    ndarray of shape (n, n_taps)
+        complex128 (baseband) or float64 (RF).
+    """
+    n = channel.n
+    taps_n = int(n_taps or device.cir_taps)
+    kind = kind or ("rf_real" if device.cir_kind == "rf_real" else "complex_baseband")
+    T = device.cir_period_s
+    sig = device.pulse_sigma_s
+    W = _half_width_taps(device)
+    fc = device.centre_freq_hz + freq_offset_hz
+    row = channel.row
+    x = first_path_index[row] + (channel.delay_s - channel.tof_s[row]) / T
+    # padded-buffer indices base+1 .. base+2W must stay inside the padded row
+    ok = (x >= -1.0) & (x < taps_n) & (channel.gain != 0)
+    row, x = row[ok], x[ok]
+    g = channel.gain[ok] * np.sqrt(tx_power_mw(device))
+    # rays more than RAY_FLOOR_DB under the per-sample noise are not rendered
+    strong = np.abs(g) ** 2 >= noise_power_mw(device) * 10.0 ** (-RAY_FLOOR_DB / 10.0)
+    row, x, g = row[strong], x[strong], g[strong]
+    delay = channel.delay_s[ok][strong]
+    # pulse values from a table over the fractional position (1/256 tap, < 0.02 % error)
+    base = np.floor(x)
+    qf = ((x - base) * _TABLE_STEPS).astype(np.int32)
+    table = _pulse_table(device, W)  # (steps, 2W) envelope at taps base-W+1 .. base+W
+    env = table[qf]
+    # buffer padded by W on both sides so every contribution lands in range
+    pad_n = taps_n + 2 * W
+    first = (row * pad_n + base.astype(np.int64) + 1)[:, None] + np.arange(2 * W)[None, :]
+    flat = first.ravel()
+    size = n * pad_n
+    if kind == "rf_real":
+        dt = table_dt(device, W)[qf]  # time offsets (s) of the same taps
+        ph = np.angle(g).astype(np.float32)
+        vals = np.abs(g).astype(np.float32)[:, None] * env * np.cos(np.float32(2 * np.pi * fc) * dt + ph[:, None])
+        out = np.bincount(flat, weights=vals.ravel(), minlength=size).reshape(n, pad_n)
+        return out[:, W : W + taps_n]
+    a = (g * np.exp(-2j * np.pi * fc * delay)).astype(np.complex64)
+    vr = (a.real[:, None] * env).ravel()
+    vi = (a.imag[:, None] * env).ravel()
+    out = np.empty((n, taps_n), dtype=np.complex128)
+    out.real = np.bincount(flat, weights=vr, minlength=size).reshape(n, pad_n)[:, W : W + taps_n]
+    out.imag = np.bincount(flat, weights=vi, minlength=size).reshape(n, pad_n)[:, W : W + taps_n]
+    return out
+
+
+_TABLE_STEPS = 256
+_TABLES: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _tables(device: DeviceProfile, W: int) -> tuple[np.ndarray, np.ndarray]:
+    key = (device.cir_period_s, device.pulse_sigma_s, W)
+    if key not in _TABLES:
+        frac = (np.arange(_TABLE_STEPS) + 0.5) / _TABLE_STEPS
+        k = np.arange(-W + 1, W + 1)  # tap offsets from floor(x)
+        dt = (k[None, :] - frac[:, None]) * device.cir_period_s
+        env = np.exp(-0.5 * (dt / device.pulse_sigma_s) ** 2)
+        _TABLES[key] = (env.astype(np.float32), dt.astype(np.float32))
+    return _TABLES[key]
+
+
+def _pulse_table(device: DeviceProfile, W: int) -> np.ndarray:
+    return _tables(device, W)[0]
+
+
+def table_dt(device: DeviceProfile, W: int) -> np.ndarray:
+    return _tables(device, W)[1]
+
+
+def add_noise(cir: np.ndarray, noise_std: float, rng: np.random.Generator) -> np.ndarray:
+    """White Gaussian noise; ``noise_std`` is per real dimension.  Returns complex64 / float32."""
+    if np.iscomplexobj(cir):
+        out = np.empty(cir.shape, dtype=np.complex64)
+        nz = out.view(np.float32)  # interleaved re, im
+        rng.standard_normal(nz.shape, dtype=np.float32, out=nz)
+        nz *= np.float32(noise_std)
+        out += cir
+        return out
+    out = rng.standard_normal(cir.shape, dtype=np.float32)
+    out *= np.float32(noise_std)
+    out += cir
+    return out
+
+
+def detection_statistic(cir_kind: str, samples) -> np.ndarray:
+    """Non-negative statistic the leading-edge detector thresholds.
+
+    ``complex_baseband``: magnitude; ``rf_real``: absolute value; ``energy``:
+    the energy samples themselves.
+    """
+    if cir_kind == "energy":
+        return samples
+    return np.abs(samples)
+
+
+@dataclass(frozen=True)
+class Detection:
+    """Leading-edge detector output per CIR (shape (n,) each)."""
+
+    toa_index: np.ndarray  # fractional taps, crossing lead removed
+    crossing_index: np.ndarray  # raw interpolated crossing
+    le_tap: np.ndarray  # first tap above threshold
+    peak_index: np.ndarray
+    peak_value: np.ndarray
+    threshold: np.ndarray
+    noise_level: np.ndarray  # native statistic noise std (amplitude kinds) or energy std
+    noise_mean: np.ndarray
+    detected: np.ndarray  # bool
+
+
+def _noise_stats(cir_kind: str, stat: np.ndarray, samples: np.ndarray, window: int):
+    w = slice(0, window)
+    if cir_kind == "complex_baseband":
+        s = samples[:, w]
+        std = np.sqrt(0.5 * np.mean(s.real**2 + s.imag**2, axis=1))
+        return np.zeros_like(std), std
+    if cir_kind == "rf_real":
+        std = np.sqrt(np.mean(samples[:, w] ** 2, axis=1))
+        return np.zeros_like(std), std
+    e = stat[:, w]
+    return e.mean(axis=1), e.std(axis=1)
+
+
+def detect_first_path(
+    samples: np.ndarray,
+    device: DeviceProfile,
+    *,
+    noise: tuple[np.ndarray, np.ndarray] | None = None,
+    lead_taps: float | None = None,
+) -> Detection:
+    """Leading-edge (first-path) detection on a batch of CIRs.
+
+    Parameters
+    ----------
+    samples : ndarray of shape (n, taps)
+        Complex baseband, real RF or energy samples, as ``device.cir_kind``.
+    device : DeviceProfile
+    noise : (mean, std), optional
+        Known noise statistics of the detection statistic (otherwise
+        estimated from the first ``toa.noise_window`` samples, as the chip does).
+    lead_taps : float, optional
+        Crossing lead to remove (default: :func:`crossing_lead_taps`).
+    """
+    cfg = device.toa
+    kind = device.cir_kind
+    stat = detection_statistic(kind, samples)
+    n, taps_n = stat.shape
+    if noise is None:
+        mu, sd = _noise_stats(kind, stat, samples, min(cfg.noise_window, taps_n // 2))
+    else:
+        mu, sd = (np.broadcast_to(np.asarray(v, dtype=float), (n,)) for v in noise)
+    peak_idx = np.argmax(stat, axis=1)
+    peak = stat[np.arange(n), peak_idx]
+    thr = np.maximum(mu + cfg.noise_threshold_multiple * sd, cfg.min_peak_ratio * peak)
+    back = int(round(cfg.back_search_ns / device.cir_period_ns))
+    idx = np.arange(taps_n)[None, :]
+    start = np.maximum(peak_idx - back, 1)[:, None]
+    above = (stat >= thr[:, None]) & (idx >= start) & (idx <= peak_idx[:, None])
+    detected = above.any(axis=1)
+    le = np.where(detected, np.argmax(above, axis=1), peak_idx)
+    r = np.arange(n)
+    s1 = stat[r, le]
+    s0 = stat[r, np.maximum(le - 1, 0)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.where((s1 > s0) & (s0 < thr), (thr - s0) / (s1 - s0), 1.0)
+    crossing = le - 1 + np.clip(frac, 0.0, 1.0)
+    lead = crossing_lead_taps(device) if lead_taps is None else lead_taps
+    return Detection(
+        toa_index=crossing + lead,
+        crossing_index=crossing,
+        le_tap=le,
+        peak_index=peak_idx,
+        peak_value=peak,
+        threshold=thr,
+        noise_level=sd,
+        noise_mean=mu,
+        detected=detected & (peak >= mu + cfg.noise_threshold_multiple * sd),
+    )
+
+
+def energy_samples(tones: list[np.ndarray]) -> np.ndarray:
+    """Non-coherent energy detection: mean energy over the BFSK tones."""
+    return sum(np.abs(t) ** 2 for t in tones) / len(tones)
+
+
+def expected_noise_stats(device: DeviceProfile) -> tuple[float, float]:
+    """(mean, std) of the detection statistic's noise (the chip's long-run estimate)."""
+    s2 = noise_power_mw(device)
+    if device.cir_kind == "energy":
+        k = max(1, len(device.fsk_tone_offsets_hz))
+        return s2, s2 / np.sqrt(k)
+    return 0.0, np.sqrt(s2 / 2.0)
+
+
+_LEAD_CACHE: dict[str, float] = {}
+
+
+def crossing_lead_taps(device: DeviceProfile, n_phases: int = 64) -> float:
+    """How far (taps) the threshold crossing precedes a clean path at the calibration SNR.
+
+    Computed by running the detector on noiseless single-path CIRs at
+    ``toa.calibration_snr_db`` over ``n_phases`` sub-sample positions: the
+    same constant an antenna-delay calibration at a reference distance removes.
+    """
+    key = f"{n_phases}:{device.model_dump_json()}"
+    if key not in _LEAD_CACHE:
+        _LEAD_CACHE[key] = _crossing_lead(device, n_phases)
+    return _LEAD_CACHE[key]
+
+
+def _crossing_lead(device: DeviceProfile, n_phases: int) -> float:
+    from ..channel.link import RAY_DIRECT
+
+    taps_n = device.cir_taps
+    f0 = 0.5 * sum(device.toa.first_path_index) + np.arange(n_phases) / n_phases
+    p_mw = noise_power_mw(device) * 10.0 ** (device.toa.calibration_snr_db / 10.0) / tx_power_mw(device)
+    ch = LinkChannel(
+        n=n_phases,
+        row=np.arange(n_phases),
+        delay_s=np.full(n_phases, 1e-8),
+        gain=np.full(n_phases, np.sqrt(p_mw), dtype=complex),
+        kind=np.full(n_phases, RAY_DIRECT, np.int8),
+        distance_m=np.full(n_phases, 3.0),
+        tof_s=np.full(n_phases, 1e-8),
+        direct_excess_delay_s=np.zeros(n_phases),
+        direct_attenuation_db=np.zeros(n_phases),
+        direct_present=np.ones(n_phases, bool),
+    )
+    samples = _clean_samples(ch, device, f0, taps_n)
+    det = detect_first_path(samples, device, noise=expected_noise_stats(device), lead_taps=0.0)
+    return float(np.mean(f0 - det.crossing_index))
+
+
+def _clean_samples(ch: LinkChannel, device: DeviceProfile, f0: np.ndarray, taps_n: int) -> np.ndarray:
+    if device.cir_kind == "energy":
+        tones = [render_cir(ch, device, f0, n_taps=taps_n, freq_offset_hz=f) for f in device.fsk_tone_offsets_hz or (0.0,)]
+        return energy_samples(tones)
+    return render_cir(ch, device, f0, n_taps=taps_n)
+
+
+def ray_floor_gain(device: DeviceProfile) -> float:
+    """Power gain under which a ray is invisible to this receiver (for the channel)."""
+    return noise_power_mw(device) * 10.0 ** (-RAY_FLOOR_DB / 10.0) / tx_power_mw(device)
+
+
+def _noise_estimate_draw(device: DeviceProfile, n: int, rng: np.random.Generator):
+    """Sampling distribution of the chip's noise estimate over ``toa.noise_window`` samples.
+
+    Complex noise: the variance estimate over M samples is sigma^2 chi2_{2M} / (2M),
+    i.e. Gamma(M, 1/M) * sigma^2; real: Gamma(M/2, 2/M).  For energy samples the
+    mean and std estimates are drawn from their normal approximations.
+    """
+    M = device.toa.noise_window
+    mu, sd = expected_noise_stats(device)
+    if device.cir_kind == "complex_baseband":
+        return np.zeros(n), sd * np.sqrt(rng.gamma(M, 1.0 / M, size=n))
+    if device.cir_kind == "rf_real":
+        return np.zeros(n), sd * np.sqrt(rng.gamma(M / 2.0, 2.0 / M, size=n))
+    mu_hat = mu + sd / np.sqrt(M) * rng.standard_normal(n)
+    sd_hat = sd * (1.0 + rng.standard_normal(n) / np.sqrt(2.0 * M))
+    return mu_hat, np.maximum(sd_hat, 0.1 * sd)
+
+
+def detect_in_window(
+    noiseless,
+    device: DeviceProfile,
+    centre_index: np.ndarray,
+    rng: RNGLike,
+) -> Detection:
+    """Second direction of an exchange: same channel, fresh noise, detection only.
+
+    Only the samples the detector looks at (the back-search window before
+    ``centre_index`` plus a margin) get noise; the noise estimate is drawn from
+    its exact sampling distribution (:func:`_noise_estimate_draw`).  Equivalent
+    in distribution to rendering a full second CIR, at ~5 % of the cost.
+    """
+    rng = as_generator(rng)
+    back = int(round(device.toa.back_search_ns / device.cir_period_ns))
+    lo_m, hi_m = back + 4, 4
+    tones = noiseless if isinstance(noiseless, list) else [noiseless]
+    taps_n = tones[0].shape[1]
+    n = tones[0].shape[0]
+    start = np.clip(centre_index - lo_m, 0, taps_n - (lo_m + hi_m + 1))
+    idx = start[:, None] + np.arange(lo_m + hi_m + 1)[None, :]
+    sd = np.sqrt(noise_power_mw(device) / 2.0)
+    win = [add_noise(np.take_along_axis(t, idx, axis=1), sd, rng) for t in tones]
+    samples = energy_samples(win) if device.cir_kind == "energy" else win[0]
+    noise = _noise_estimate_draw(device, n, rng)
+    det = detect_first_path(samples, device, noise=noise)
+    off = start.astype(float)
+    return Detection(
+        toa_index=det.toa_index + off,
+        crossing_index=det.crossing_index + off,
+        le_tap=det.le_tap + start,
+        peak_index=det.peak_index + start,
+        peak_value=det.peak_value,
+        threshold=det.threshold,
+        noise_level=det.noise_level,
+        noise_mean=det.noise_mean,
+        detected=det.detected,
+    )
+
+
+@dataclass(frozen=True)
+class CirBatch:
+    """One direction of a ranging exchange for every link."""
+
+    samples: np.ndarray  # (n, taps): complex / real / energy, in sqrt(mW) or mW units
+    detection: Detection
+    first_path_index: np.ndarray  # true geometric first-path index
+
+
+def simulate_direction(
+    channel: LinkChannel,
+    device: DeviceProfile,
+    first_path_index: np.ndarray,
+    rng: RNGLike,
+    *,
+    noiseless: np.ndarray | list[np.ndarray] | None = None,
+) -> tuple[CirBatch, np.ndarray | list[np.ndarray]]:
+    """Render (or reuse the noiseless render), add noise, detect. Returns (batch, noiseless)."""
+    rng = as_generator(rng)
+    taps_n = device.cir_taps
+    sd = np.sqrt(noise_power_mw(device) / 2.0)
+    if device.cir_kind == "energy":
+        if noiseless is None:
+            noiseless = [
+                render_cir(channel, device, first_path_index, n_taps=taps_n, freq_offset_hz=f)
+                for f in device.fsk_tone_offsets_hz or (0.0,)
+            ]
+        samples = energy_samples([add_noise(t, sd, rng) for t in noiseless])
+    else:
+        if noiseless is None:
+            noiseless = render_cir(channel, device, first_path_index, n_taps=taps_n)
+        samples = add_noise(noiseless, sd, rng)
+    det = detect_first_path(samples, device)
+    return CirBatch(samples=samples, detection=det, first_path_index=first_path_index), noiseless

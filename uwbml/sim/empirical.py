@@ -1,0 +1,234 @@
+"""The fast "empirical" error mode: range errors drawn from fitted distributions.
+
+Instead of simulating CIRs, each link's range error is drawn from the
+distribution fitted to measured errors in its condition.  The default table
+is P2 TABLE VII (Flueratoru et al., IEEE IoT-J 2021; 3db Access devices),
+stored in ``configs/empirical/p2_table_vii.yaml``:
+
+=========  ===============================  =================================
+condition  Burr XII / Gaussian (eqs. 11-12)  log-normal (eq. 13)
+=========  ===============================  =================================
+los        N(0.004, 0.071)                   (Gaussian only)
+drywall    N(-0.043, 0.092)                  (Gaussian only)
+concrete   c=9.64, d=0.98, mu=-0.46, s=0.72  s=0.17, mu=-0.53, sigma=0.81
+human      c=32.84, d=0.24, mu=-1.63, s=1.66 s=0.44, mu=-0.30, sigma=0.50
+=========  ===============================  =================================
+
+Mapping to :mod:`scipy.stats`: eq. (12) is ``burr12(c, d, loc=mu,
+scale=sigma)`` and eq. (13) is ``lognorm(s, loc=mu, scale=sigma)``.  The
+printed eq. (12) omits the Jacobian ``1/sigma`` of the location-scale
+transform (it is the density of ``(x - mu) / sigma``); eq. (13) includes it.
+``tests/test_empirical.py`` checks both against scipy.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import yaml
+from numpy.typing import ArrayLike
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from ..errors import ConfigError, SimulationError
+from ..paths import config_dir
+from ..rng import RNGLike, as_generator
+
+__all__ = [
+    "GaussianFit",
+    "BurrFit",
+    "LognormalFit",
+    "ConditionFits",
+    "EmpiricalErrorTable",
+    "load_error_table",
+    "error_distribution",
+    "draw_range_errors",
+    "DEFAULT_TABLE_FILE",
+]
+
+#: file name of the default table under ``configs/empirical``
+DEFAULT_TABLE_FILE = "p2_table_vii.yaml"
+
+Family = Literal["burr", "lognormal"]
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class GaussianFit(_Frozen):
+    """P2 eq. (11): ``N(mean, std^2)`` (m)."""
+
+    mean: float
+    std: float = Field(gt=0)
+
+    def frozen(self):
+        from scipy import stats
+
+        return stats.norm(loc=self.mean, scale=self.std)
+
+
+class BurrFit(_Frozen):
+    """P2 eq. (12), Burr type XII (Singh-Maddala): shapes ``c, d``; ``loc`` = mu, ``scale`` = sigma (m)."""
+
+    c: float = Field(gt=0)
+    d: float = Field(gt=0)
+    loc: float
+    scale: float = Field(gt=0)
+
+    def frozen(self):
+        from scipy import stats
+
+        return stats.burr12(self.c, self.d, loc=self.loc, scale=self.scale)
+
+
+class LognormalFit(_Frozen):
+    """P2 eq. (13), log-normal: shape ``s``; ``loc`` = mu, ``scale`` = sigma (m)."""
+
+    s: float = Field(gt=0)
+    loc: float
+    scale: float = Field(gt=0)
+
+    def frozen(self):
+        from scipy import stats
+
+        return stats.lognorm(self.s, loc=self.loc, scale=self.scale)
+
+
+class ConditionFits(_Frozen):
+    """The fits available for one condition (a Gaussian, or Burr and/or log-normal)."""
+
+    gaussian: GaussianFit | None = None
+    burr: BurrFit | None = None
+    lognormal: LognormalFit | None = None
+
+    @model_validator(mode="after")
+    def _some(self) -> ConditionFits:
+        if self.gaussian is None and self.burr is None and self.lognormal is None:
+            raise ValueError("a condition needs at least one of gaussian, burr, lognormal")
+        return self
+
+    def pick(self, family: Family):
+        """The fit used for ``family``; a Gaussian-only condition uses its Gaussian."""
+        fit = getattr(self, family)
+        if fit is None and self.burr is None and self.lognormal is None:
+            fit = self.gaussian
+        return fit
+
+
+class EmpiricalErrorTable(_Frozen):
+    """A table of per-condition error distributions (range error = measured - true, m)."""
+
+    source: str
+    device: str | None = None
+    units: Literal["m"] = "m"
+    conditions: dict[str, ConditionFits]
+
+    @property
+    def available(self) -> list[str]:
+        return sorted(self.conditions)
+
+
+def load_error_table(path: str | Path | None = None) -> EmpiricalErrorTable:
+    """Load and validate an error table (default ``configs/empirical/p2_table_vii.yaml``)."""
+    path = Path(path) if path is not None else config_dir("empirical") / DEFAULT_TABLE_FILE
+    return _load_cached(str(path.resolve()))
+
+
+@lru_cache(maxsize=16)
+def _load_cached(path: str) -> EmpiricalErrorTable:
+    try:
+        raw = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"cannot read empirical error table {path}: {exc}") from exc
+    try:
+        return EmpiricalErrorTable.model_validate(raw)
+    except ValidationError as exc:
+        raise ConfigError(f"invalid empirical error table {path}:\n{exc}") from exc
+
+
+def _check_family(family: str) -> None:
+    if family not in ("burr", "lognormal"):
+        raise ValueError(f"family must be 'burr' or 'lognormal' (P2 TABLE VII), got {family!r}")
+
+
+def error_distribution(
+    condition: str, *, family: Family = "burr", table: EmpiricalErrorTable | None = None
+):
+    """The frozen :mod:`scipy.stats` distribution of range errors (m) for one condition.
+
+    Raises
+    ------
+    SimulationError
+        If the table has no fit for ``condition`` (the message lists those it has)
+        or none of ``family``.
+    """
+    _check_family(family)
+    condition = str(condition)
+    table = table if table is not None else load_error_table()
+    fits = table.conditions.get(condition)
+    if fits is None:
+        raise SimulationError(
+            f"no fitted error distribution for condition {condition!r} in table '{table.source}'; "
+            f"available conditions: {', '.join(table.available)}. Use a scene whose links have these "
+            "conditions, or the physical simulation mode"
+        )
+    fit = fits.pick(family)
+    if fit is None:
+        have = [f for f in ("gaussian", "burr", "lognormal") if getattr(fits, f) is not None]
+        raise SimulationError(f"condition {condition!r} has no {family!r} fit; it has {have}")
+    return fit.frozen()
+
+
+def draw_range_errors(
+    condition: ArrayLike,
+    rng: RNGLike = None,
+    *,
+    family: Family = "burr",
+    table: EmpiricalErrorTable | None = None,
+) -> np.ndarray:
+    """Draw one range error per link from its condition's fitted distribution.
+
+    Parameters
+    ----------
+    condition : array_like of str, shape (n,)
+        Data-contract condition per link (``los``, ``drywall``, ``concrete``,
+        ``human``).
+    rng : Generator, int or None
+        Random source.
+    family : {"burr", "lognormal"}
+        Which P2 TABLE VII fit to use for the hard-NLOS conditions;
+        Gaussian-only conditions (LOS, drywall) ignore it.
+    table : EmpiricalErrorTable or None
+        Defaults to :func:`load_error_table` ().
+
+    Returns
+    -------
+    ndarray of float64, shape (n,)
+        Range error (measured - true, m), in the order of ``condition``.
+
+    Raises
+    ------
+    SimulationError
+        For a condition without a fitted distribution (lists those available).
+
+    Examples
+    --------
+    >>> err = draw_range_errors(["los", "concrete", "los"], rng=0)
+    >>> err.shape
+    (3,)
+    """
+    _check_family(family)
+    gen = as_generator(rng)
+    cond = np.asarray(condition).astype(str).reshape(-1)
+    table = table if table is not None else load_error_table()
+    out = np.empty(cond.shape, dtype=np.float64)
+    # Validate every condition before drawing so a bad row fails without a partial draw.
+    labels, inverse = np.unique(cond, return_inverse=True)
+    dists = [error_distribution(c, family=family, table=table) for c in labels]
+    for k, dist in enumerate(dists):
+        mask = inverse == k
+        out[mask] = dist.rvs(size=int(mask.sum()), random_state=gen)
+    return out

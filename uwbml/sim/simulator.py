@@ -1,0 +1,389 @@
+"""The measurement simulator: scene + channel + device (+ effects) -> data-contract rows.
+
+:func:`simulate_links` is the in-memory kernel (one device, one batch of links);
+:func:`run_simulation` shards a whole configured run to parquet, deterministic
+per shard (seeded by ``(seed, device, shard index)``) and resumable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from ..channel.link import propagate
+from ..channel.pathloss import SPEED_OF_LIGHT_M_S
+from ..devices import DeviceProfile, get_device
+from ..errors import SimulationError
+from ..rng import RNGLike, as_generator, child_seed
+from .cir import (
+    crossing_lead_taps,
+    detect_in_window,
+    noise_power_mw,
+    ray_floor_gain,
+    tx_power_mw,
+)
+from .config import SimulationConfig
+from .effects import apply_effects, build_effects
+from .empirical import draw_range_errors
+from .links import LinkBatch
+
+__all__ = ["SimResult", "simulate_links", "expand_repeats", "scene_batch", "run_simulation"]
+
+
+@dataclass
+class SimResult:
+    """Rows of one simulated batch and what was not emitted."""
+
+    table: pa.Table
+    skipped: dict[str, int]
+
+
+def expand_repeats(links: LinkBatch, repeats: int, interval_s: float = 0.2) -> tuple[LinkBatch, np.ndarray]:
+    """Repeat every link ``repeats`` times (time advancing by ``interval_s``).
+
+    Returns the expanded batch and, per row, the index of its source link.
+    """
+    src = np.repeat(np.arange(len(links)), repeats)
+    rep = np.tile(np.arange(repeats), len(links))
+    out = links.take(src)
+    return out.with_(time_s=out.time_s + rep * interval_s), src
+
+
+def _native_scale(device: DeviceProfile, n: int, rng: np.random.Generator):
+    pf = device.power_formula
+    if pf is None:
+        return np.full(n, device.cir_native_scale), None
+    rxpacc = pf.rxpacc + (rng.integers(-pf.rxpacc_jitter, pf.rxpacc_jitter + 1, size=n) if pf.rxpacc_jitter else 0)
+    rxpacc = np.broadcast_to(np.asarray(rxpacc), (n,)).astype(np.int64)
+    return rxpacc * 10.0 ** (pf.a_db / 20.0), rxpacc
+
+
+def _diag_quantities(device, samples, det, scale, rxpacc) -> dict[str, np.ndarray]:
+    n, taps_n = samples.shape
+    r = np.arange(n)
+    kind = device.cir_kind
+    mag = samples if kind == "energy" else np.abs(samples)
+    fp = det.toa_index
+    fl = np.clip(np.floor(fp).astype(np.int64), 0, taps_n - 4)
+    amps = [mag[r, fl + k] * scale for k in (1, 2, 3)]
+    q: dict[str, np.ndarray] = {
+        "fp_index": fp,
+        "fp_ampl1": amps[0],
+        "fp_ampl2": amps[1],
+        "fp_ampl3": amps[2],
+        "noise_std": det.noise_level * scale,
+        "peak_amp": det.peak_value * scale,
+        "peak_index": det.peak_index.astype(float),
+        "le_amp": mag[r, np.clip(det.le_tap, 0, taps_n - 1)] * scale,
+    }
+    start = np.clip(fl - 3, 0, taps_n - 1)
+    idx = np.arange(taps_n)[None, :]
+    pw = (mag * scale[:, None]) ** 2 if kind != "energy" else mag * scale[:, None]
+    cpow_native = np.where(idx >= start[:, None], pw, 0.0).sum(axis=1)
+    pf = device.power_formula
+    if pf is not None:
+        N2 = rxpacc.astype(float) ** 2
+        C = cpow_native / 2.0**pf.quant_bits
+        q["cir_power"] = C
+        q["rxpacc"] = rxpacc.astype(float)
+        with np.errstate(divide="ignore"):
+            q["rx_power_dbm"] = 10 * np.log10(C * 2.0**pf.quant_bits / N2) - pf.a_db
+            q["fp_power_dbm"] = 10 * np.log10((amps[0] ** 2 + amps[1] ** 2 + amps[2] ** 2) / N2) - pf.a_db
+    else:
+        q["cir_power"] = cpow_native
+    if np.iscomplexobj(samples):
+        q["poa_rad"] = np.angle(samples[r, np.clip(np.round(fp).astype(np.int64) + 1, 0, taps_n - 1)])
+    return q
+
+
+def _diag_column(device: DeviceProfile, quantities: dict[str, np.ndarray], n: int) -> pa.Array:
+    specs = [s for s in device.diagnostics if s.quantity in quantities]
+    k = len(specs)
+    keys = pa.array(np.tile(np.array([s.name for s in specs], dtype=object), n), type=pa.string())
+    vals = np.stack([quantities[s.quantity] for s in specs], axis=1).astype(np.float64).ravel() if k else np.zeros(0)
+    offsets = pa.array(np.arange(n + 1, dtype=np.int32) * k, type=pa.int32())
+    return pa.MapArray.from_arrays(offsets, keys, pa.array(vals, type=pa.float64()))
+
+
+def _cir_column(values: np.ndarray) -> pa.Array:
+    n, taps_n = values.shape
+    flat = pa.array(np.ascontiguousarray(values, dtype=np.float32).ravel(), type=pa.float32())
+    offsets = pa.array(np.arange(n + 1, dtype=np.int32) * taps_n, type=pa.int32())
+    return pa.ListArray.from_arrays(offsets, flat)
+
+
+def _base_columns(links: LinkBatch, device: DeviceProfile, dataset: str) -> dict[str, pa.Array]:
+    n = len(links)
+    d = links.true_distance_m
+    return {
+        "dataset": pa.array(np.full(n, dataset, dtype=object), type=pa.string()),
+        "session": pa.array(links.session.astype(object), type=pa.string()),
+        "epoch": pa.array(links.epoch.astype(np.int64)),
+        "time_s": pa.array(links.time_s.astype(np.float64)),
+        "device": pa.array(np.full(n, device.id, dtype=object), type=pa.string()),
+        "anchor_id": pa.array(links.anchor_id.astype(object), type=pa.string()),
+        "anchor_x_m": pa.array(links.anchor_pos_m[:, 0]),
+        "anchor_y_m": pa.array(links.anchor_pos_m[:, 1]),
+        "anchor_z_m": pa.array(links.anchor_pos_m[:, 2]),
+        "tag_id": pa.array(links.tag_id.astype(object), type=pa.string()),
+        "tag_x_m": pa.array(links.tag_pos_m[:, 0]),
+        "tag_y_m": pa.array(links.tag_pos_m[:, 1]),
+        "tag_z_m": pa.array(links.tag_pos_m[:, 2]),
+        "true_distance_m": pa.array(d),
+        "los": pa.array(links.condition == "los"),
+        "condition": pa.array(links.condition.astype(object), type=pa.string()),
+    }
+
+
+def _effects_offsets(effects, links, device, rng, n):
+    if not effects:
+        return np.zeros(n), {"truth_effects": np.full(n, "", dtype=object)}
+    return apply_effects(effects, links, device, rng)
+
+
+def _finish(cols: dict, measured: np.ndarray, truth: dict, skipped: dict) -> SimResult:
+    neg = measured < 0
+    if neg.any():
+        # a chip can report a negative range; the contract stores distances >= 0
+        skipped["negative_range_clipped_to_0"] = int(neg.sum())
+        measured = np.where(neg, 0.0, measured)
+    cols["measured_distance_m"] = pa.array(measured)
+    for k, v in truth.items():
+        arr = np.asarray(v)
+        cols[k] = pa.array(arr.astype(object) if arr.dtype.kind in "US" else arr)
+    return SimResult(table=pa.table(cols), skipped=skipped)
+
+
+def simulate_links(
+    links: LinkBatch,
+    device: DeviceProfile | str,
+    rng: RNGLike = None,
+    *,
+    config: SimulationConfig | None = None,
+    effects=None,
+    repeats: int = 1,
+    interval_s: float = 0.2,
+    dataset: str = "sim",
+) -> SimResult:
+    """Simulate every link (``repeats`` times) through one device.
+
+    Parameters
+    ----------
+    links : LinkBatch
+    device : DeviceProfile or id
+    rng : Generator, int or None
+    config : SimulationConfig, optional
+        Mode, channel, effects, CIR storage (defaults: CIR mode, office LOS).
+    effects : list of RangeEffect, optional
+        Overrides ``config.effects``.
+    repeats : int
+        Measurements per link; the channel is drawn once per link unless
+        ``config.fresh_channel_per_repeat``.
+
+    Returns
+    -------
+    SimResult
+        Data-contract table (lost links are not emitted; they are counted in
+        ``skipped``).
+    """
+    rng = as_generator(rng)
+    dev = get_device(device)
+    cfg = config or SimulationConfig(devices=(dev.id,))
+    if effects is None:
+        effects = build_effects(list(cfg.effects))
+    if len(links) == 0:
+        raise SimulationError("simulate_links got an empty LinkBatch")
+    if cfg.mode == "empirical":
+        rows, _ = expand_repeats(links, repeats, interval_s)
+        n = len(rows)
+        err = draw_range_errors(rows.condition, rng, family=cfg.empirical_family)
+        off, truth = _effects_offsets(effects, rows, dev, rng, n)
+        truth = {"truth_error_model_m": err, **truth}
+        cols = _base_columns(rows, dev, dataset)
+        return _finish(cols, rows.true_distance_m + err + off, truth, {})
+    if cfg.fresh_channel_per_repeat and repeats > 1:
+        links, _ = expand_repeats(links, repeats, interval_s)
+        repeats = 1
+    return _simulate_cir(links, dev, rng, cfg, effects, repeats, interval_s, dataset)
+
+
+def _simulate_cir(links, dev, rng, cfg, effects, repeats, interval_s, dataset) -> SimResult:
+    n_links = len(links)
+    extra = links.extra or {}
+    ch = propagate(
+        links.true_distance_m,
+        links.condition,
+        dev.centre_freq_hz,
+        rng,
+        config=cfg.channel,
+        horizontal_distance_m=links.horizontal_distance_m,
+        height_a_m=links.anchor_height_m,
+        height_b_m=links.tag_height_m,
+        thickness_m=extra.get("obstacle_thickness_m"),
+        ray_floor_gain=ray_floor_gain(dev),
+    )
+    from .cir import _clean_samples, add_noise, detect_first_path, energy_samples
+
+    f0_link = rng.uniform(*dev.toa.first_path_index, size=n_links)
+    if dev.cir_kind == "energy":
+        clean = [
+            _render_tone(ch, dev, f0_link, f) for f in (dev.fsk_tone_offsets_hz or (0.0,))
+        ]
+    else:
+        clean = _clean_samples(ch, dev, f0_link, dev.cir_taps)
+    rows, src = expand_repeats(links, repeats, interval_s)
+    n = len(rows)
+    f0 = f0_link[src]
+    sd = np.sqrt(noise_power_mw(dev) / 2.0)
+    if dev.cir_kind == "energy":
+        clean_r = [c[src] for c in clean] if repeats > 1 else clean
+        samples = energy_samples([add_noise(c, sd, rng) for c in clean_r])
+    else:
+        clean_r = clean[src] if repeats > 1 else clean
+        samples = add_noise(clean_r, sd, rng)
+    det_a = detect_first_path(samples, dev)
+    det_b = detect_in_window(clean_r, dev, det_a.peak_index, rng)
+
+    # acquisition: the true peak SNR of the link must reach the detection SNR
+    if dev.cir_kind == "energy":
+        clean_peak = energy_samples(clean_r).max(axis=1)
+        snr_db = 10 * np.log10(np.maximum(clean_peak, 1e-300) / noise_power_mw(dev))
+    else:
+        clean_peak = np.abs(clean_r).max(axis=1)
+        snr_db = 10 * np.log10(np.maximum(clean_peak, 1e-300) ** 2 / noise_power_mw(dev))
+    ok = det_a.detected & det_b.detected & (snr_db >= dev.link.detection_snr_db)
+    skipped = {}
+    if not ok.all():
+        skipped["link_lost_low_snr"] = int((~ok).sum())
+
+    T = dev.cir_period_s
+    toa_err_a = (det_a.toa_index - f0) * T * SPEED_OF_LIGHT_M_S
+    toa_err_b = (det_b.toa_index - f0) * T * SPEED_OF_LIGHT_M_S
+    toa_err = 0.5 * (toa_err_a + toa_err_b)  # TWR averages the two receptions
+
+    p_tot = ch.power_gain() * tx_power_mw(dev)
+    p_dp = np.abs(ch.gain[: ch.n]) ** 2 * tx_power_mw(dev)  # direct rays come first
+    with np.errstate(divide="ignore"):
+        rx_dbm = (10 * np.log10(p_tot))[src]
+        fp_dbm = (10 * np.log10(np.maximum(p_dp, 1e-300)))[src]
+    rows = rows.with_(rx_power_dbm=rx_dbm, fp_power_dbm=fp_dbm)
+    off, truth_fx = _effects_offsets(effects, rows, dev, rng, n)
+
+    scale, rxpacc = _native_scale(dev, n, rng)
+    q = _diag_quantities(dev, samples, det_a, scale, rxpacc)
+    cols = _base_columns(rows, dev, dataset)
+    keep = np.flatnonzero(ok)
+    if dev.power_formula is not None:
+        cols["rx_power_dbm"] = pa.array(q["rx_power_dbm"].astype(np.float32))
+        cols["fp_power_dbm"] = pa.array(q["fp_power_dbm"].astype(np.float32))
+    cols["noise_std"] = pa.array(q["noise_std"].astype(np.float32))
+    if cfg.store_cir:
+        if dev.cir_kind == "complex_baseband":
+            native = samples * scale[:, None].astype(np.float32)
+            cols["cir_re"] = _cir_column(native.real)
+            cols["cir_im"] = _cir_column(native.imag)
+        else:
+            cols["cir_re"] = _cir_column(samples * scale[:, None])
+            cols["cir_im"] = pa.nulls(n, type=pa.list_(pa.float32()))
+        cols["cir_period_ns"] = pa.array(np.full(n, dev.cir_period_ns, dtype=np.float32))
+    cols["fp_index"] = pa.array(det_a.toa_index.astype(np.float32))
+    cols["diag"] = _diag_column(dev, q, n)
+    truth = {
+        "truth_first_path_index": f0,
+        "truth_toa_error_m": toa_err,
+        "truth_toa_error_initiator_m": toa_err_a,
+        "truth_toa_error_responder_m": toa_err_b,
+        "truth_rx_power_dbm": rx_dbm,
+        "truth_fp_power_dbm": fp_dbm,
+        "truth_snr_db": snr_db,
+        "truth_direct_attenuation_db": ch.direct_attenuation_db[src],
+        "truth_direct_excess_delay_m": ch.direct_excess_delay_s[src] * SPEED_OF_LIGHT_M_S,
+        "truth_crossing_lead_taps": np.full(n, crossing_lead_taps(dev)),
+        **truth_fx,
+    }
+    measured = rows.true_distance_m + toa_err + off
+    res = _finish(cols, measured, truth, skipped)
+    if len(keep) < n:
+        res = SimResult(table=res.table.take(pa.array(keep)), skipped=res.skipped)
+    return res
+
+
+def _render_tone(ch, dev, f0, f):
+    from .cir import render_cir
+
+    return render_cir(ch, dev, f0, n_taps=dev.cir_taps, freq_offset_hz=f)
+
+
+def scene_batch(cfg: SimulationConfig, rng: RNGLike = None) -> LinkBatch:
+    """The links of the configured scene with the configured conditions."""
+    from .scene import assign_nlos_fraction, load_scene, scene_from_dict, scene_links
+
+    rng = as_generator(rng)
+    scene = scene_from_dict(cfg.scene, source="<config scene>") if isinstance(cfg.scene, dict) else load_scene(cfg.scene)
+    links = scene_links(scene, rng)
+    if cfg.nlos_fraction is not None:
+        links = assign_nlos_fraction(links, cfg.nlos_fraction.q, rng, materials=cfg.nlos_fraction.materials)
+    if cfg.condition is not None:
+        links = links.with_(condition=np.full(len(links), cfg.condition, dtype=object).astype(str))
+    elif cfg.conditions:
+        names = np.array([c for c, _ in cfg.conditions])
+        w = np.array([float(x) for _, x in cfg.conditions])
+        if np.any(w < 0) or w.sum() <= 0:
+            raise SimulationError(f"conditions weights must be >= 0 and not all zero, got {w.tolist()}")
+        links = links.with_(condition=rng.choice(names, size=len(links), p=w / w.sum()))
+    return links
+
+
+def run_simulation(cfg: SimulationConfig, out_dir: str | Path, *, progress: bool = True) -> dict:
+    """Simulate a configured run into sharded parquet under ``out_dir``.
+
+    Work is split into shards of about ``cfg.shard_rows`` rows per device;
+    shard ``i`` of device ``d`` is seeded by ``(cfg.seed, d, i)`` only, so a run
+    can resume (existing valid shards are skipped) and shards can be
+    generated in any order or process.
+
+    Returns
+    -------
+    dict
+        The manifest.
+    """
+    from tqdm.auto import tqdm
+
+    from ..io import ShardWriter
+
+    links = scene_batch(cfg, child_seed(cfg.seed, "scene"))
+    interval = 0.2
+    links_per_shard = max(1, cfg.shard_rows // cfg.repeats)
+    n_chunks = int(np.ceil(len(links) / links_per_shard))
+    plan = [(dev, k) for dev in cfg.devices for k in range(n_chunks)]
+    writer = ShardWriter(
+        out_dir,
+        dataset_name=cfg.name,
+        meta={"config": cfg.model_dump(mode="json")},
+        n_shards=len(plan),
+    )
+    effects = build_effects(list(cfg.effects))
+    bar = tqdm(total=len(plan) * links_per_shard * cfg.repeats, unit="meas", disable=not progress, desc=f"simulate {cfg.name}")
+    for i, (dev_id, k) in enumerate(plan):
+        sl = slice(k * links_per_shard, min(len(links), (k + 1) * links_per_shard))
+        if writer.has_shard(i):
+            bar.update((sl.stop - sl.start) * cfg.repeats)
+            continue
+        seed = child_seed(cfg.seed, dev_id, k)
+        res = simulate_links(
+            links.take(np.arange(sl.start, sl.stop)),
+            dev_id,
+            as_generator(seed),
+            config=cfg,
+            effects=effects,
+            repeats=cfg.repeats,
+            interval_s=interval,
+            dataset="sim",
+        )
+        writer.write_shard(i, res.table, seed=[int(x) for x in seed.entropy] if isinstance(seed.entropy, list) else int(seed.entropy), skipped=res.skipped)
+        bar.update((sl.stop - sl.start) * cfg.repeats)
+    bar.close()
+    return writer.manifest
