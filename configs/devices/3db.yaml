@@ -28,10 +28,10 @@ toa:
 link:
   tx_power_dbm: -15.1             # -41.3 dBm/MHz over 380 MHz (average PSD limit)
   noise_figure_db: 6.0
-  processing_gain_db: 39.0        # pulse integration of the LRP burst
+  processing_gain_db: 42.41        # pulse integration of the LRP burst
   detection_snr_db: 12.0
 diagnostics:
-  - {name: PEAK_AMPL, quantity: peak_amp, unit: "native (not dBm)", description: "peak CIR amplitude"}
+  - {name: PEAK_AMPL, quantity: peak_amp, unit: "native (not dBm)", description: "peak CIR envelope amplitude"}
   - {name: LE_AMPL, quantity: le_amp, unit: "native (not dBm)", description: "leading-edge amplitude"}
   - {name: FP_INDEX, quantity: fp_index, unit: taps, description: "leading-edge index"}
 antenna_delay_mean_s: 100.0e-9

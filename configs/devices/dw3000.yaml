@@ -26,7 +26,7 @@ toa:
 link:
   tx_power_dbm: -13.5             # -41.3 dBm/MHz over 600 MHz
   noise_figure_db: 6.0
-  processing_gain_db: 41.0
+  processing_gain_db: 48.16
   detection_snr_db: 12.0
 diagnostics:
   - {name: PREAMBLE_POWER, quantity: rx_power_dbm, unit: dBm, description: "10 log10(C 2^21 / N^2) + 6 D - A (DW3000 UM 4.7.2)"}

@@ -58,6 +58,7 @@ class ChannelConfig(BaseModel):
     dynamic_range_db: float = Field(default=35.0, gt=10, description="diffuse rays weaker than this below the strongest diffuse ray are not generated")
     max_excess_delay_ns: float = Field(default=300.0, gt=10)
     materials_file: str | None = None
+    k0_db: float | None = Field(default=None, description="override the environment's K-factor at 1 m")
 
 
 @lru_cache(maxsize=1)
@@ -169,7 +170,8 @@ def propagate(
     dp_pow = 10.0 ** (-(free_space_path_loss_db(d, centre_freq_hz) + shadow_db) / 10.0)
 
     # diffuse multipath (drop the S-V's first ray: the direct path takes its place)
-    ratio = 10.0 ** (multipath_to_direct_ratio_db(d, env["k0_db"], sv.n_pl or 2.0) / 10.0)
+    k0 = env["k0_db"] if cfg.k0_db is None else cfg.k0_db
+    ratio = 10.0 ** (multipath_to_direct_ratio_db(d, k0, sv.n_pl or 2.0) / 10.0)
     min_rel = None
     if ray_floor_gain is not None:
         min_rel = np.broadcast_to(np.asarray(ray_floor_gain, dtype=float), (n,)) / (dp_pow * ratio)

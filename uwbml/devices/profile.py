@@ -104,7 +104,7 @@ class RadioMode(_Frozen):
 
 #: quantities the simulator computes for every CIR; a profile maps them to native names
 DIAGNOSTIC_QUANTITIES = (
-    "fp_index",  # leading-edge index, fractional taps
+    "fp_index",  # leading-edge index (interpolated threshold crossing), fractional taps
     "fp_ampl1",  # magnitude at floor(fp_index)+1 (native units)
     "fp_ampl2",
     "fp_ampl3",

@@ -254,8 +254,12 @@ def detect_first_path(
     r = np.arange(n)
     s1 = stat[r, le]
     s0 = stat[r, np.maximum(le - 1, 0)]
+    # interpolate the crossing on the log amplitude: on a Gaussian rising edge the log is
+    # a parabola, so this is far less sensitive to the sampling phase than a linear
+    # interpolation of the amplitude (ripple 0.04 vs 0.23 samples for DW1000)
     with np.errstate(divide="ignore", invalid="ignore"):
-        frac = np.where((s1 > s0) & (s0 < thr), (thr - s0) / (s1 - s0), 1.0)
+        l0, l1, lt = np.log(np.maximum(s0, 1e-30)), np.log(np.maximum(s1, 1e-30)), np.log(thr)
+        frac = np.where((s1 > s0) & (s0 < thr), (lt - l0) / (l1 - l0), 1.0)
     crossing = le - 1 + np.clip(frac, 0.0, 1.0)
     lead = crossing_lead_taps(device) if lead_taps is None else lead_taps
     return Detection(

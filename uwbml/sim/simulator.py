@@ -65,8 +65,11 @@ def _diag_quantities(device, samples, det, scale, rxpacc) -> dict[str, np.ndarra
     n, taps_n = samples.shape
     r = np.arange(n)
     kind = device.cir_kind
-    mag = samples if kind == "energy" else np.abs(samples)
-    fp = det.toa_index
+    # energy detectors report the envelope sqrt(energy) (see _reported_cir)
+    mag = np.sqrt(samples) if kind == "energy" else np.abs(samples)
+    # FP_INDEX is the leading edge (threshold crossing); the constant lead to the
+    # path itself is what the antenna-delay calibration absorbs
+    fp = det.crossing_index
     fl = np.clip(np.floor(fp).astype(np.int64), 0, taps_n - 4)
     amps = [mag[r, fl + k] * scale for k in (1, 2, 3)]
     q: dict[str, np.ndarray] = {
@@ -74,14 +77,14 @@ def _diag_quantities(device, samples, det, scale, rxpacc) -> dict[str, np.ndarra
         "fp_ampl1": amps[0],
         "fp_ampl2": amps[1],
         "fp_ampl3": amps[2],
-        "noise_std": det.noise_level * scale,
+        "noise_std": (np.sqrt(det.noise_mean) if kind == "energy" else det.noise_level) * scale,
         "peak_amp": det.peak_value * scale,
         "peak_index": det.peak_index.astype(float),
         "le_amp": mag[r, np.clip(det.le_tap, 0, taps_n - 1)] * scale,
     }
     start = np.clip(fl - 3, 0, taps_n - 1)
     idx = np.arange(taps_n)[None, :]
-    pw = (mag * scale[:, None]) ** 2 if kind != "energy" else mag * scale[:, None]
+    pw = (mag * scale[:, None]) ** 2
     cpow_native = np.where(idx >= start[:, None], pw, 0.0).sum(axis=1)
     pf = device.power_formula
     if pf is not None:
@@ -167,6 +170,7 @@ def simulate_links(
     repeats: int = 1,
     interval_s: float = 0.2,
     dataset: str = "sim",
+    materials=None,
 ) -> SimResult:
     """Simulate every link (``repeats`` times) through one device.
 
@@ -182,6 +186,8 @@ def simulate_links(
     repeats : int
         Measurements per link; the channel is drawn once per link unless
         ``config.fresh_channel_per_repeat``.
+    materials : dict of str -> Material, optional
+        Obstacle materials (default: ``configs/obstacles/materials.yaml``).
 
     Returns
     -------
@@ -207,10 +213,10 @@ def simulate_links(
     if cfg.fresh_channel_per_repeat and repeats > 1:
         links, _ = expand_repeats(links, repeats, interval_s)
         repeats = 1
-    return _simulate_cir(links, dev, rng, cfg, effects, repeats, interval_s, dataset)
+    return _simulate_cir(links, dev, rng, cfg, effects, repeats, interval_s, dataset, materials)
 
 
-def _simulate_cir(links, dev, rng, cfg, effects, repeats, interval_s, dataset) -> SimResult:
+def _simulate_cir(links, dev, rng, cfg, effects, repeats, interval_s, dataset, materials=None) -> SimResult:
     n_links = len(links)
     extra = links.extra or {}
     ch = propagate(
@@ -224,6 +230,7 @@ def _simulate_cir(links, dev, rng, cfg, effects, repeats, interval_s, dataset) -
         height_b_m=links.tag_height_m,
         thickness_m=extra.get("obstacle_thickness_m"),
         ray_floor_gain=ray_floor_gain(dev),
+        materials=materials,
     )
     from .cir import _clean_samples, add_noise, detect_first_path, energy_samples
 
@@ -286,10 +293,10 @@ def _simulate_cir(links, dev, rng, cfg, effects, repeats, interval_s, dataset) -
             cols["cir_re"] = _cir_column(native.real)
             cols["cir_im"] = _cir_column(native.imag)
         else:
-            cols["cir_re"] = _cir_column(samples * scale[:, None])
+            cols["cir_re"] = _cir_column(_reported_cir(dev, samples) * scale[:, None])
             cols["cir_im"] = pa.nulls(n, type=pa.list_(pa.float32()))
         cols["cir_period_ns"] = pa.array(np.full(n, dev.cir_period_ns, dtype=np.float32))
-    cols["fp_index"] = pa.array(det_a.toa_index.astype(np.float32))
+    cols["fp_index"] = pa.array(det_a.crossing_index.astype(np.float32))
     cols["diag"] = _diag_column(dev, q, n)
     truth = {
         "truth_first_path_index": f0,
@@ -309,6 +316,17 @@ def _simulate_cir(links, dev, rng, cfg, effects, repeats, interval_s, dataset) -
     if len(keep) < n:
         res = SimResult(table=res.table.take(pa.array(keep)), skipped=res.skipped)
     return res
+
+
+def _reported_cir(dev: DeviceProfile, samples: np.ndarray) -> np.ndarray:
+    """What the chip writes to its CIR buffer.
+
+    RF-sampling chips: the real waveform.  Energy-detection chips: the envelope
+    ``sqrt(mean tone energy)`` -- a real, non-negative amplitude, which is how
+    P3 treats the 3db CIR (absolute value of a real CIR).  The detector itself
+    runs on the energy samples.
+    """
+    return np.sqrt(samples) if dev.cir_kind == "energy" else samples
 
 
 def _render_tone(ch, dev, f0, f):
@@ -366,7 +384,7 @@ def run_simulation(cfg: SimulationConfig, out_dir: str | Path, *, progress: bool
         n_shards=len(plan),
     )
     effects = build_effects(list(cfg.effects))
-    bar = tqdm(total=len(plan) * links_per_shard * cfg.repeats, unit="meas", disable=not progress, desc=f"simulate {cfg.name}")
+    bar = tqdm(total=len(cfg.devices) * len(links) * cfg.repeats, unit="meas", disable=not progress, desc=f"simulate {cfg.name}")
     for i, (dev_id, k) in enumerate(plan):
         sl = slice(k * links_per_shard, min(len(links), (k + 1) * links_per_shard))
         if writer.has_shard(i):

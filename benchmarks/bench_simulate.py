@@ -1,0 +1,337 @@
+"""Throughput of the CIR simulator, end to end, against a per-path Python loop.
+
+Prints one JSON object on stdout (progress bars go to stderr)::
+
+    python benchmarks/bench_simulate.py                   # DW1000, 40k measurements
+    python benchmarks/bench_simulate.py --device dw3000 --n 20000
+    python benchmarks/bench_simulate.py --profile         # + exclusive seconds per stage
+    python benchmarks/bench_simulate.py --stream 1000000  # 1e6 CIRs to parquet shards
+
+What one *measurement* is in the main mode: a fresh 802.15.4a channel
+realisation (``office_los`` environment, direct path, diffuse S-V rays, ground
+ray), pulse shaping onto the device's CIR grid (1016 taps for the DW1000),
+receiver noise, leading-edge TOA estimation of both directions of a TWR
+exchange, and the data-contract row with its CIR stored
+(:func:`uwbml.sim.simulator.simulate_links` with ``store_cir=True``).  Links are
+LOS, 1 to 10 m, one measurement per link.
+
+``reference_loop_cirs_per_s`` times the straightforward implementation of the
+same measurement (:func:`reference_measurements`): the channel rays come from
+the same :func:`uwbml.channel.link.propagate`, then for every measurement a
+Python loop over its rays adds each sampled pulse to the CIR, noise is added
+and the threshold crossing is searched, once per TWR direction.  It builds no
+table, so ``speedup`` is a lower bound.
+
+``--stream N`` writes N CIRs the way :func:`uwbml.sim.simulator.run_simulation`
+does (shards of ``--shard-rows`` rows, each seeded by ``(seed, device, shard)``
+and written through :class:`uwbml.io.ShardWriter`), into a temporary directory
+that is deleted afterwards unless ``--keep``.  Only the stream runs in that mode,
+so ``stream_peak_rss_mb`` is the peak of the streaming process alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+import platform
+import resource
+import shutil
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from importlib import import_module
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from uwbml.channel.link import propagate
+from uwbml.channel.pathloss import SPEED_OF_LIGHT_M_S
+from uwbml.devices import get_device
+from uwbml.rng import as_generator, child_seed
+from uwbml.sim import cir as cir_mod
+from uwbml.sim.config import SimulationConfig
+from uwbml.sim.links import LinkBatch
+from uwbml.sim import simulator
+
+#: distances of the benchmark links (m)
+DISTANCE_RANGE_M = (1.0, 10.0)
+
+#: functions timed by ``--profile`` (module, attribute, stage name); absent ones are skipped
+PROFILE_TARGETS = [
+    ("uwbml.channel.link", "generate_sv", "generate_sv"),
+    ("uwbml.sim.simulator", "propagate", "propagate (excl. generate_sv)"),
+    ("uwbml.sim.cir", "render_cir", "render_cir"),
+    ("uwbml.sim.cir", "add_noise", "add_noise"),
+    ("uwbml.sim.cir", "noisy_cir", "noisy_cir"),
+    ("uwbml.sim.cir", "detect_first_path", "detect_first_path"),
+    ("uwbml.sim.cir", "detect_on_power", "detect_first_path"),
+    ("uwbml.sim.simulator", "detect_in_window", "detect_in_window (excl. nested)"),
+    ("uwbml.sim.simulator", "_diag_quantities", "_diag_quantities"),
+    ("uwbml.sim.simulator", "_cir_column", "_cir_column"),
+    ("uwbml.sim.simulator", "_cir_columns", "_cir_column"),
+    ("uwbml.sim.simulator", "_diag_column", "_diag_column"),
+    ("uwbml.sim.simulator", "_base_columns", "_base_columns"),
+    ("uwbml.sim.simulator", "_effects_offsets", "effects"),
+    ("uwbml.sim.simulator", "_finish", "_finish (table)"),
+    ("uwbml.sim.simulator", "simulate_links", "simulate_links (rest)"),
+]
+
+
+# ---- links ------------------------------------------------------------------------
+def benchmark_links(n: int, rng: np.random.Generator, condition: str = "los") -> LinkBatch:
+    """``n`` anchor-tag links at uniform distances in :data:`DISTANCE_RANGE_M`, both nodes 1 m high."""
+    d = rng.uniform(*DISTANCE_RANGE_M, size=n)
+    anchor = np.tile([0.0, 0.0, 1.0], (n, 1))
+    tag = np.column_stack([d, np.zeros(n), np.ones(n)])
+    return LinkBatch.from_positions(anchor, tag, condition=condition)
+
+
+def _peak_rss_mb() -> float:
+    # ru_maxrss is in KiB on Linux, in bytes on macOS
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return rss / (1024.0**2 if sys.platform == "darwin" else 1024.0)
+
+
+# ---- the straightforward implementation ------------------------------------------------
+def _reference_toa(cir: np.ndarray, device, lead_taps: float) -> float:
+    """Threshold-crossing TOA (fractional taps) of one CIR, written plainly."""
+    toa = device.toa
+    mag = np.abs(cir)
+    w = min(toa.noise_window, len(cir) // 2)
+    noise_sd = np.sqrt(0.5 * np.mean(mag[:w] ** 2))
+    peak = int(np.argmax(mag))
+    thr = max(toa.noise_threshold_multiple * noise_sd, toa.min_peak_ratio * mag[peak])
+    back = int(round(toa.back_search_ns / device.cir_period_ns))
+    le = peak
+    for k in range(max(peak - back, 1), peak + 1):
+        if mag[k] >= thr:
+            le = k
+            break
+    s0, s1 = mag[le - 1], mag[le]
+    frac = (thr - s0) / (s1 - s0) if (s1 > s0 and s0 < thr) else 1.0
+    return le - 1 + min(max(frac, 0.0), 1.0) + lead_taps
+
+
+def reference_measurements(links: LinkBatch, device, rng) -> np.ndarray:
+    """TWR range errors (m) of ``links``, one Python loop iteration per measurement and ray.
+
+    The channel is the simulator's (:func:`propagate`, same arguments); the
+    pulse is evaluated directly (no table), every ray is added on its own,
+    and each TWR direction gets its own full noisy CIR.
+    """
+    rng = as_generator(rng)
+    dev = get_device(device)
+    ch = propagate(
+        links.true_distance_m,
+        links.condition,
+        dev.centre_freq_hz,
+        rng,
+        horizontal_distance_m=links.horizontal_distance_m,
+        height_a_m=links.anchor_height_m,
+        height_b_m=links.tag_height_m,
+        ray_floor_gain=cir_mod.ray_floor_gain(dev),
+    )
+    T, sig, fc, taps_n = dev.cir_period_s, dev.pulse_sigma_s, dev.centre_freq_hz, dev.cir_taps
+    W = cir_mod._half_width_taps(dev)
+    amp_scale = np.sqrt(cir_mod.tx_power_mw(dev))
+    ray_floor = cir_mod.noise_power_mw(dev) * 10.0 ** (-cir_mod.RAY_FLOOR_DB / 10.0)
+    noise_sd = np.sqrt(cir_mod.noise_power_mw(dev) / 2.0)
+    lead = cir_mod.crossing_lead_taps(dev)
+    order = np.argsort(ch.row, kind="stable")
+    bounds = np.searchsorted(ch.row[order], np.arange(ch.n + 1))
+    errors = np.empty(ch.n)
+    for i in range(ch.n):
+        f0 = rng.uniform(*dev.toa.first_path_index)
+        clean = np.zeros(taps_n, dtype=complex)
+        for j in order[bounds[i] : bounds[i + 1]]:
+            x = f0 + (ch.delay_s[j] - ch.tof_s[i]) / T
+            a = ch.gain[j] * amp_scale * np.exp(-2j * np.pi * fc * ch.delay_s[j])
+            if not (0.0 <= x < taps_n) or abs(a) ** 2 < ray_floor:
+                continue
+            lo, hi = max(0, int(x) - W + 1), min(taps_n, int(x) + W + 1)
+            k = np.arange(lo, hi)
+            clean[lo:hi] += a * np.exp(-0.5 * ((k - x) * T / sig) ** 2)
+        toas = []
+        for _direction in range(2):
+            noise = noise_sd * (rng.standard_normal(taps_n) + 1j * rng.standard_normal(taps_n))
+            toas.append(_reference_toa(clean + noise, dev, lead))
+        errors[i] = (0.5 * (toas[0] + toas[1]) - f0) * T * SPEED_OF_LIGHT_M_S
+    return errors
+
+
+# ---- stage profile ------------------------------------------------------------------
+class StageTimer:
+    """Exclusive wall time per wrapped function (nested wrapped calls are subtracted)."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = defaultdict(float)
+        self._stack: list[list[float]] = []
+        self._undo: list[tuple[object, str, object]] = []
+
+    def wrap(self, targets) -> None:
+        for mod_name, attr, stage in targets:
+            mod = import_module(mod_name)
+            fn = getattr(mod, attr, None)
+            if fn is None or getattr(fn, "_stage_timed", False):
+                continue
+            self._undo.append((mod, attr, fn))
+            setattr(mod, attr, self._timed(fn, stage))
+
+    def _timed(self, fn, stage):
+        @functools.wraps(fn)
+        def inner(*args, **kwargs):
+            self._stack.append([0.0])
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                dt = time.perf_counter() - t0
+                child = self._stack.pop()[0]
+                self.seconds[stage] += dt - child
+                if self._stack:
+                    self._stack[-1][0] += dt
+
+        inner._stage_timed = True
+        return inner
+
+    def restore(self) -> None:
+        for mod, attr, fn in reversed(self._undo):
+            setattr(mod, attr, fn)
+        self._undo.clear()
+
+
+# ---- modes --------------------------------------------------------------------------
+def run_throughput(args) -> dict:
+    cfg = SimulationConfig(store_cir=True, devices=(args.device,))
+    dev = get_device(args.device)
+    rng = np.random.default_rng(args.seed)
+    # warm-up: config loading, crossing-lead calibration, lazy imports
+    simulator.simulate_links(benchmark_links(args.warmup, rng), dev, rng, config=cfg)
+
+    timer = StageTimer() if args.profile else None
+    if timer:
+        timer.wrap(PROFILE_TARGETS)
+    n_batches = int(np.ceil(args.n / args.batch_size))
+    batches = [benchmark_links(min(args.batch_size, args.n - k * args.batch_size), rng) for k in range(n_batches)]
+    n_rows = 0
+    t0 = time.perf_counter()
+    for links in tqdm(batches, desc=f"simulate {args.device}", unit="batch", file=sys.stderr, disable=args.quiet):
+        n_rows += simulator.simulate_links(links, dev, rng, config=cfg).table.num_rows
+    elapsed = time.perf_counter() - t0
+    if timer:
+        timer.restore()
+    out = {
+        "device": args.device,
+        "environment": cfg.channel.environment,
+        "cir_taps": dev.cir_taps,
+        "batch_size": args.batch_size,
+        "n_measurements": args.n,
+        "n_rows": n_rows,
+        "elapsed_s": round(elapsed, 3),
+        "cirs_per_s": round(args.n / elapsed, 1),
+    }
+    if timer:
+        stages = dict(sorted(timer.seconds.items(), key=lambda kv: -kv[1]))
+        stages["unattributed"] = elapsed - sum(stages.values())
+        out["stage_us_per_measurement"] = {k: round(v / args.n * 1e6, 2) for k, v in stages.items()}
+
+    if args.reference_n > 0:
+        ref_links = benchmark_links(args.reference_n, rng)
+        t0 = time.perf_counter()
+        ref_err = reference_measurements(ref_links, dev, rng)
+        ref_elapsed = time.perf_counter() - t0
+        # the vectorised simulator on the same number of links, for a like-for-like error check
+        vec = simulator.simulate_links(benchmark_links(max(args.reference_n, 2000), rng), dev, rng, config=cfg).table
+        vec_err = vec["truth_toa_error_m"].to_numpy()
+        out.update(
+            reference_n=args.reference_n,
+            reference_loop_cirs_per_s=round(args.reference_n / ref_elapsed, 1),
+            speedup=round((args.n / elapsed) / (args.reference_n / ref_elapsed), 1),
+            reference_toa_error_mean_m=round(float(np.mean(ref_err)), 4),
+            reference_toa_error_std_m=round(float(np.std(ref_err)), 4),
+            simulator_toa_error_mean_m=round(float(np.mean(vec_err)), 4),
+            simulator_toa_error_std_m=round(float(np.std(vec_err)), 4),
+        )
+    out["peak_rss_mb"] = round(_peak_rss_mb(), 1)
+    return out
+
+
+def run_stream(args) -> dict:
+    """``args.stream`` CIRs to parquet shards, run_simulation style (bounded memory)."""
+    from uwbml.io import ShardWriter
+
+    cfg = SimulationConfig(store_cir=True, devices=(args.device,), shard_rows=args.shard_rows)
+    dev = get_device(args.device)
+    n_shards = int(np.ceil(args.stream / args.shard_rows))
+    out_dir = tempfile.mkdtemp(prefix="uwbml-bench-stream-", dir=args.tmp_dir)
+    n_rows = 0
+    try:
+        writer = ShardWriter(
+            out_dir,
+            dataset_name="bench_stream",
+            meta={"config": cfg.model_dump(mode="json"), "n": args.stream},
+            n_shards=n_shards,
+        )
+        bar = tqdm(total=args.stream, unit="cir", desc=f"stream {args.device}", file=sys.stderr, disable=args.quiet)
+        t0 = time.perf_counter()
+        for k in range(n_shards):
+            size = min(args.shard_rows, args.stream - k * args.shard_rows)
+            seed = child_seed(args.seed, args.device, k)
+            rng = as_generator(seed)
+            res = simulator.simulate_links(benchmark_links(size, rng), dev, rng, config=cfg)
+            writer.write_shard(k, res.table, seed=[int(x) for x in seed.entropy], skipped=res.skipped)
+            n_rows += res.table.num_rows
+            bar.update(size)
+        elapsed = time.perf_counter() - t0
+        bar.close()
+        disk = sum(os.path.getsize(os.path.join(out_dir, f)) for f in os.listdir(out_dir))
+    finally:
+        if not args.keep:
+            shutil.rmtree(out_dir, ignore_errors=True)
+    return {
+        "device": args.device,
+        "stream_n": args.stream,
+        "stream_rows": n_rows,
+        "stream_shards": n_shards,
+        "shard_rows": args.shard_rows,
+        "stream_s": round(elapsed, 1),
+        "stream_cirs_per_s": round(args.stream / elapsed, 1),
+        "stream_disk_gb": round(disk / 1e9, 2),
+        "stream_dir": out_dir if args.keep else None,
+        "stream_peak_rss_mb": round(_peak_rss_mb(), 1),
+    }
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--device", default="dw1000")
+    p.add_argument("--n", type=int, default=40_000, help="measurements timed (default 40000)")
+    p.add_argument("--batch-size", type=int, default=10_000, help="links per simulate_links call")
+    p.add_argument("--warmup", type=int, default=2_000, help="links simulated before timing")
+    p.add_argument("--reference-n", type=int, default=300, help="measurements of the Python-loop reference (0: skip)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--profile", action="store_true", help="report exclusive time per pipeline stage")
+    p.add_argument("--stream", type=int, default=0, metavar="N", help="only stream N CIRs to parquet shards")
+    p.add_argument("--shard-rows", type=int, default=20_000, help="rows per shard in --stream mode")
+    p.add_argument("--tmp-dir", default=None, help="where the --stream shards go (default: system temp)")
+    p.add_argument("--keep", action="store_true", help="keep the --stream shards")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    args = p.parse_args(argv)
+    for name in ("n", "batch_size", "warmup", "shard_rows"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    out = run_stream(args) if args.stream > 0 else run_throughput(args)
+    out.update(
+        python=platform.python_version(),
+        numpy=np.__version__,
+        cpu_count=os.cpu_count(),
+    )
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

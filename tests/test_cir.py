@@ -1,0 +1,136 @@
+"""From rays to CIR and TOA: the leading-edge detector, emergent NLOS errors, diagnostics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uwbml.channel.link import RAY_DIFFUSE, RAY_DIRECT, LinkChannel
+from uwbml.channel.pathloss import SPEED_OF_LIGHT_M_S
+from uwbml.devices import get_device
+from uwbml.sim.cir import (
+    _clean_samples,
+    crossing_lead_taps,
+    detect_first_path,
+    expected_noise_stats,
+    noise_power_mw,
+    tx_power_mw,
+)
+
+DEVICES = ("dw1000", "dw3000", "3db", "tdsr")
+
+
+def _two_ray_channel(n, dev, snr_direct_db, snr_late_db, late_delay_ns):
+    """A direct ray and one later ray with given peak SNRs (no diffuse multipath)."""
+    tof = 1e-8
+    p_unit = noise_power_mw(dev) / tx_power_mw(dev)
+    g_dp = np.sqrt(p_unit * 10 ** (snr_direct_db / 10))
+    g_late = np.sqrt(p_unit * 10 ** (snr_late_db / 10))
+    return LinkChannel(
+        n=n,
+        row=np.r_[np.arange(n), np.arange(n)],
+        delay_s=np.r_[np.full(n, tof), np.full(n, tof + late_delay_ns * 1e-9)],
+        gain=np.r_[np.full(n, g_dp), np.full(n, g_late)].astype(complex),
+        kind=np.r_[np.full(n, RAY_DIRECT), np.full(n, RAY_DIFFUSE)].astype(np.int8),
+        distance_m=np.full(n, tof * SPEED_OF_LIGHT_M_S),
+        tof_s=np.full(n, tof),
+        direct_excess_delay_s=np.zeros(n),
+        direct_attenuation_db=np.zeros(n),
+        direct_present=np.ones(n, bool),
+    )
+
+
+@pytest.mark.parametrize("dev_id", DEVICES)
+def test_clean_path_at_calibration_snr_is_located(dev_id):
+    """Noiseless single path at the calibration SNR: TOA = true index (the lead is calibrated out)."""
+    dev = get_device(dev_id)
+    n = 32
+    ch = _two_ray_channel(n, dev, dev.toa.calibration_snr_db, -300.0, 50.0)
+    f0 = np.mean(dev.toa.first_path_index) + np.arange(n) / n
+    det = detect_first_path(_clean_samples(ch, dev, f0, dev.cir_taps), dev, noise=expected_noise_stats(dev))
+    err_ns = (det.toa_index - f0) * dev.cir_period_ns
+    # averaged over the sampling phase the lead is exactly calibrated out
+    assert abs(np.mean(err_ns)) < 1e-3
+    # the log-domain interpolation of the crossing leaves a ripple over the sampling phase:
+    # < 0.1 ns (3 cm) at 1-ns sampling; for the RF-sampled TDSR the carrier (233 ps period)
+    # moves the first |x| sample over threshold by up to ~1.5 scan bins (90 ps)
+    assert np.max(np.abs(err_ns)) < 0.1
+    assert crossing_lead_taps(dev) > 0
+
+
+@pytest.mark.parametrize(("dev_id", "levels_db"), [("dw1000", (55.0, 40.0, 30.0)), ("3db", (40.0, 22.0, 16.0))])
+def test_level_dependent_bias_has_the_aps011_sign(dev_id, levels_db):
+    """Stronger signal -> earlier threshold crossing -> range too short (APS011 sign convention).
+
+    Where the threshold is set by ``min_peak_ratio`` (3db above ~26 dB: 0.02 x peak
+    exceeds the noise threshold) it scales with the peak and the bias saturates, hence
+    ``<=`` between the two strongest levels.
+    """
+    dev = get_device(dev_id)
+    n = 16
+    f0 = np.mean(dev.toa.first_path_index) + np.arange(n) / n
+    res = []
+    for snr in levels_db:
+        ch = _two_ray_channel(n, dev, snr, -300.0, 50.0)
+        det = detect_first_path(_clean_samples(ch, dev, f0, dev.cir_taps), dev, noise=expected_noise_stats(dev))
+        res.append(np.mean(det.toa_index - f0))
+    assert res[0] <= res[1] + 1e-6 and res[1] < res[2]
+    assert res[0] < res[2]
+
+
+@pytest.mark.parametrize("dev_id", DEVICES)
+def test_nlos_error_emerges_when_the_direct_path_is_under_the_threshold(dev_id):
+    """Direct path below NTM x noise, a later path above it: the detector locks onto the later one."""
+    dev = get_device(dev_id)
+    n = 400
+    rng = np.random.default_rng(0)
+    late_ns = 4.0
+    from uwbml.sim.cir import simulate_direction
+
+    # direct 6 dB under the detection threshold, the later path 20 dB over it
+    thr_db = 20 * np.log10(dev.toa.noise_threshold_multiple / np.sqrt(2)) if dev.cir_kind != "energy" else 10 * np.log10(1 + dev.toa.noise_threshold_multiple / np.sqrt(2))
+    ch = _two_ray_channel(n, dev, thr_db - 6, thr_db + 20, late_ns)
+    f0 = rng.uniform(*dev.toa.first_path_index, n)
+    batch, _ = simulate_direction(ch, dev, f0, rng)
+    err_ns = (batch.detection.toa_index - f0) * dev.cir_period_ns
+    # locked onto the later ray (within a quarter of the pulse width), not the direct one
+    np.testing.assert_allclose(np.median(err_ns), late_ns, atol=0.25 * dev.pulse_sigma_s * 1e9 + 0.1)
+
+    ch_ok = _two_ray_channel(n, dev, thr_db + 20, thr_db + 20, late_ns)
+    batch, _ = simulate_direction(ch_ok, dev, f0, rng)
+    assert abs(np.median((batch.detection.toa_index - f0) * dev.cir_period_ns)) < 0.3
+
+
+def test_noise_estimate_matches_the_configured_noise():
+    dev = get_device("dw1000")
+    from uwbml.sim.cir import simulate_direction
+
+    ch = _two_ray_channel(200, dev, 40.0, -300.0, 10.0)
+    f0 = np.full(200, 745.0)
+    batch, _ = simulate_direction(ch, dev, f0, 1)
+    # per-dimension noise std estimated from 600 samples: relative SE 1/sqrt(2*1200) ~ 2 %
+    np.testing.assert_allclose(batch.detection.noise_level.mean(), expected_noise_stats(dev)[1], rtol=0.02)
+
+
+def test_dw1000_power_formulas_return_the_simulated_powers():
+    """UM 4.7.1/4.7.2 applied to the simulated accumulator give back the true powers."""
+    from uwbml.sim.links import LinkBatch
+    from uwbml.sim.simulator import simulate_links
+
+    d = np.repeat(np.arange(2.0, 11.0), 20)
+    links = LinkBatch.from_positions(np.tile([0, 0, 1.0], (len(d), 1)), np.c_[d, np.zeros(len(d)), np.ones(len(d))], condition="los")
+    df = simulate_links(links, "dw1000", 4).table.to_pandas()
+    # the formula as implemented: 10 log10(C 2^17 / N^2) - A with C = CIR_PWR, N = RXPACC
+    C = df["diag"].map(lambda m: dict(m)["CIR_PWR"]).to_numpy()
+    N = df["diag"].map(lambda m: dict(m)["RXPACC"]).to_numpy()
+    np.testing.assert_allclose(df["rx_power_dbm"], 10 * np.log10(C * 2**17 / N**2) - 121.74, atol=1e-3)
+    # CIR_PWR covers the buffer from the leading edge on; rays weaker than the render floor
+    # (13 dB under the noise) are left out, so it reads a little low against the true power
+    diff = df["rx_power_dbm"] - df["truth_rx_power_dbm"]
+    assert -2.0 < np.median(diff) < 0.5
+    # FP_POWER uses 3 taps: the direct pulse plus whatever diffuse energy shares them
+    diff = df["fp_power_dbm"] - df["truth_fp_power_dbm"]
+    assert abs(np.median(diff)) < 3.0
+    assert set(dict(df["diag"].iloc[0])) >= {"FP_AMPL1", "FP_AMPL2", "FP_AMPL3", "CIR_PWR", "RXPACC", "STD_NOISE", "FP_INDEX"}
+    # the UM rule of thumb: RX - FP power < 6 dB in LOS
+    assert np.median(df["rx_power_dbm"] - df["fp_power_dbm"]) < 6.0

@@ -1,0 +1,142 @@
+"""The simulator end to end: schema, determinism, resume, modes, bad input, CLI."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+import pytest
+
+from uwbml.cli import main as cli_main
+from uwbml.errors import ConfigError, SimulationError, UnknownDeviceError
+from uwbml.io import read_dataset, read_manifest, validate_table
+from uwbml.sim.config import SimulationConfig, load_simulation_config
+from uwbml.sim.links import LinkBatch
+from uwbml.sim.simulator import run_simulation, simulate_links
+
+SMALL_SCENE = {
+    "name": "small",
+    "anchors": [{"id": "A0", "position_m": [0.0, 0.0, 1.0]}, {"id": "A1", "position_m": [6.0, 0.0, 2.5]}],
+    "walls": [{"start_m": [3.0, -5.0], "end_m": [3.0, 5.0], "material": "drywall", "thickness_m": 0.125}],
+    "tags": {"kind": "points", "positions_m": [[1.0, 1.0, 1.2], [2.0, -1.0, 1.2], [4.5, 0.5, 1.2], [5.0, 2.0, 1.2]]},
+}
+
+
+def _cfg(**kw) -> SimulationConfig:
+    base = dict(name="t", seed=3, devices=("dw1000", "3db"), scene=SMALL_SCENE, repeats=3, shard_rows=10)
+    base.update(kw)
+    return SimulationConfig(**base)
+
+
+def _hashes(d):
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(d.glob("part-*.parquet"))}
+
+
+def test_run_writes_the_data_contract_and_counts(tmp_path):
+    man = run_simulation(_cfg(), tmp_path / "a", progress=False)
+    df = read_dataset(tmp_path / "a")  # validates every shard on read
+    assert man["n_rows"] == len(df) == 2 * 2 * 4 * 3  # devices x anchors x positions x repeats
+    validate_table(df, source="roundtrip")
+    assert set(df["device"]) == {"dw1000", "3db"}
+    # geometry decides the condition: A0 at x=0 sees tags at x>3 through the drywall
+    row = df[(df.anchor_id == "A0") & (df.tag_x_m > 3)]
+    assert set(row["condition"]) == {"drywall"}
+    assert set(df[(df.anchor_id == "A0") & (df.tag_x_m < 3)]["condition"]) == {"los"}
+    dw = df[df.device == "dw1000"]
+    assert len(dw.iloc[0]["cir_re"]) == 1016 and dw.iloc[0]["cir_im"] is not None
+    t3 = df[df.device == "3db"]
+    assert len(t3.iloc[0]["cir_re"]) == 256 and t3["cir_im"].isna().all()
+    assert df["truth_toa_error_m"].notna().all() and (df["truth_effects"] == "").all()
+    np.testing.assert_allclose(df["true_distance_m"], np.linalg.norm(
+        df[["anchor_x_m", "anchor_y_m", "anchor_z_m"]].to_numpy() - df[["tag_x_m", "tag_y_m", "tag_z_m"]].to_numpy(), axis=1))
+
+
+def test_same_config_and_seed_give_identical_bytes_and_resume(tmp_path):
+    run_simulation(_cfg(), tmp_path / "a", progress=False)
+    run_simulation(_cfg(), tmp_path / "b", progress=False)
+    ha, hb = _hashes(tmp_path / "a"), _hashes(tmp_path / "b")
+    assert ha == hb and len(ha) > 2
+    # resume: delete one shard, rerun, get the same bytes back; other shards are not rewritten
+    victim = sorted((tmp_path / "a").glob("part-*.parquet"))[1]
+    keep = sorted((tmp_path / "a").glob("part-*.parquet"))[0]
+    mtime = keep.stat().st_mtime_ns
+    victim.unlink()
+    run_simulation(_cfg(), tmp_path / "a", progress=False)
+    assert _hashes(tmp_path / "a") == ha
+    assert keep.stat().st_mtime_ns == mtime
+    run_simulation(_cfg(seed=4), tmp_path / "c", progress=False)
+    assert _hashes(tmp_path / "c") != ha
+
+
+def test_empirical_mode_has_the_same_schema(tmp_path):
+    run_simulation(_cfg(mode="empirical"), tmp_path / "e", progress=False)
+    df = read_dataset(tmp_path / "e")
+    assert "cir_re" not in df.columns
+    assert df["truth_error_model_m"].notna().all()
+    e = df["measured_distance_m"] - df["true_distance_m"]
+    np.testing.assert_allclose(e, df["truth_error_model_m"], atol=1e-12)
+
+
+def test_effects_are_recorded(tmp_path):
+    cfg = _cfg(effects=({"name": "antenna_delay", "params": {"unit_seed": 1}}, {"name": "timestamp_quantisation"}))
+    run_simulation(cfg, tmp_path / "f", progress=False)
+    df = read_dataset(tmp_path / "f")
+    assert set(df["truth_effects"]) == {"antenna_delay,timestamp_quantisation"}
+    # the same anchor keeps its antenna delay across shards
+    per_anchor = df[df.device == "dw1000"].groupby("anchor_id")["truth_antenna_delay_anchor_s"].nunique()
+    assert (per_anchor == 1).all()
+    e = df["measured_distance_m"] - df["true_distance_m"]
+    np.testing.assert_allclose(e, df["truth_toa_error_m"] + df["truth_antenna_delay_m"] + df["truth_timestamp_quantisation_m"], atol=1e-9)
+
+
+def test_link_loss_is_counted_not_hidden():
+    d = np.array([2.0, 3.0, 3000.0])
+    links = LinkBatch.from_positions(np.tile([0, 0, 1.0], (3, 1)), np.c_[d, np.zeros(3), np.ones(3)], condition="los")
+    res = simulate_links(links, "dw1000", 0)
+    assert res.table.num_rows == 2
+    assert res.skipped == {"link_lost_low_snr": 1}
+
+
+def test_bad_inputs_give_clear_errors(tmp_path):
+    with pytest.raises(UnknownDeviceError, match="dw9999"):
+        run_simulation(_cfg(devices=("dw9999",)), tmp_path / "x", progress=False)
+    with pytest.raises(ConfigError, match="unknown condition"):
+        run_simulation(_cfg(condition="plasma"), tmp_path / "y", progress=False)
+    with pytest.raises(ConfigError, match="mode"):
+        bad = tmp_path / "bad.yaml"
+        bad.write_text("name: x\nmode: magic\n")
+        load_simulation_config(bad)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_simulation_config(tmp_path / "missing.yaml")
+    with pytest.raises(SimulationError, match="empty"):
+        simulate_links(LinkBatch.from_positions(np.zeros((0, 3)), np.zeros((0, 3))), "dw1000", 0)
+    with pytest.raises(ValueError, match="distance_m must be finite"):
+        links = LinkBatch.from_positions([[0, 0, 1.0]], [[0, 0, 1.0]])
+        simulate_links(links, "dw1000", 0)
+
+
+def test_cli_simulate_and_errors(tmp_path, capsys):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(json.dumps({"name": "cli", "devices": ["tdsr"], "scene": SMALL_SCENE, "repeats": 1}))
+    assert cli_main(["simulate", str(cfg), "--out", str(tmp_path / "o"), "--quiet"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["n_rows"] == 8 == read_manifest(tmp_path / "o")["n_rows"]
+    cfg.write_text(json.dumps({"name": "cli", "devices": ["nope"], "scene": SMALL_SCENE}))
+    assert cli_main(["simulate", str(cfg), "--out", str(tmp_path / "p"), "--quiet"]) == 2
+    assert "unknown device id 'nope'" in capsys.readouterr().err
+
+
+def test_demo_quick_writes_the_machine_readable_outputs(tmp_path):
+    assert cli_main(["demo", "--quick", "--out", str(tmp_path / "demo"), "--quiet"]) == 0
+    rep = json.loads((tmp_path / "demo" / "report.json").read_text())
+    rng = rep["generator"]["range_error"]
+    for dev in ("dw1000", "dw3000", "3db", "tdsr"):
+        for cond in ("los", "drywall", "concrete", "human"):
+            assert set(rng[dev][cond]) == {"n", "mean_m", "std_m", "iqr_m"}
+            assert rng[dev][cond]["n"] > 0
+        assert set(rep["generator"]["cir_stats"][dev]) >= {"n_peaks", "first_last_ns", "energy", "med_ns", "rms_ns"}
+    assert (tmp_path / "demo" / "report.md").read_text().startswith("# uwbml demo")
+    figs = sorted(p.name for p in (tmp_path / "demo" / "figures").glob("*.png"))
+    assert figs == ["error_distributions.png", "error_vs_distance.png", "example_cirs.png"]
+    assert list((tmp_path / "demo" / "data").glob("*/manifest.json"))

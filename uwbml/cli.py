@@ -1,0 +1,89 @@
+"""The ``uwbml`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .errors import UwbmlError
+
+__all__ = ["main", "build_parser"]
+
+
+def _cmd_simulate(args) -> int:
+    from .sim.config import load_simulation_config
+    from .sim.simulator import run_simulation
+
+    cfg = load_simulation_config(args.config, seed=args.seed)
+    manifest = run_simulation(cfg, args.out, progress=not args.quiet)
+    summary = {
+        "out": str(args.out),
+        "n_shards": manifest.get("n_shards"),
+        "n_rows": manifest.get("n_rows"),
+        "skipped": manifest.get("skipped"),
+    }
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    from .evaluation.demo import run_demo
+
+    rep = run_demo(args.out, quick=args.quick, seed=args.seed, progress=not args.quiet)
+    print(f"report: {Path(args.out) / 'report.md'} ({rep['runtime_s']} s)")
+    return 0
+
+
+def _cmd_devices(args) -> int:
+    from .devices import get_device, list_devices
+
+    for d in list_devices():
+        p = get_device(d)
+        print(
+            f"{p.id:8s} {p.name:28s} {p.phy:12s} fc {p.centre_freq_hz / 1e9:.3f} GHz  B {p.pulse_bandwidth_hz / 1e6:.0f} MHz "
+            f"({p.bandwidth_definition_db:g} dB)  CIR {p.cir_taps} x {p.cir_period_ns:g} ns {p.cir_kind}"
+        )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="uwbml", description="UWB ranging: simulate, detect, correct, evaluate.")
+    ap.add_argument("--data-root", help="root of measured datasets (default: $UWBML_DATA or ../shared/datasets)")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("simulate", help="write a simulated measurement dataset (sharded parquet)")
+    s.add_argument("config", help="simulation YAML (see configs/experiments/)")
+    s.add_argument("--out", required=True, help="output directory (resumable)")
+    s.add_argument("--seed", type=int, default=None, help="override the config's seed")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=_cmd_simulate)
+
+    d = sub.add_parser("demo", help="the main job on the embedded default: simulate every device and report")
+    d.add_argument("--out", default="out/demo", help="report directory (default out/demo)")
+    d.add_argument("--quick", action="store_true", help="few links (a smoke run; noisy statistics)")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--quiet", action="store_true")
+    d.set_defaults(func=_cmd_demo)
+
+    v = sub.add_parser("devices", help="list the device profiles")
+    v.set_defaults(func=_cmd_devices)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.data_root:
+        import os
+
+        os.environ["UWBML_DATA"] = args.data_root
+    try:
+        return int(args.func(args) or 0)
+    except UwbmlError as exc:
+        print(f"uwbml {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,241 @@
+"""The main job on the embedded default: ``uwbml demo``.
+
+Simulates each device (DW1000, DW3000, 3db, TDSR) on the P2 ranging line
+(1-10 m, tripods 1 m high, a large office) in LOS and behind drywall, concrete
+and a human body, plus a P3-style mixed-obstacle campaign, and writes
+
+* ``DIR/data/<run>/``: the simulated measurements (data contract, sharded parquet);
+* ``DIR/report.md`` and ``DIR/report.json``: generator statistics beside the
+  seeds' measured ones (thesis Table 3.3, P3 Tables 2 and 3, energy per exchange);
+* ``DIR/figures/*.png``: error distributions per device and condition, error vs
+  distance, example CIRs per device.
+
+The range errors of Table 3.3 were measured after P2's linear calibration
+(P2 appendix A); the demo applies the same calibration, fitted per device on a
+separate simulated LOS run at 2, 5 and 10 m, and reports raw errors too.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..devices import get_device
+from ..features import cir_statistics
+from ..io import read_dataset
+from ..mitigation.calibration import LinearRangeCalibration
+from ..sim.config import SimulationConfig
+from ..sim.simulator import run_simulation
+from .reference import P3_OBSTACLE_MATERIAL, P3_TABLE_2, P3_TABLE_3, THESIS_ENERGY_UJ, THESIS_TABLE_3_3
+
+__all__ = ["DEMO_DEVICES", "DEMO_CONDITIONS", "run_demo", "p2_line_scene", "p3_cir_statistics"]
+
+DEMO_DEVICES = ("dw1000", "dw3000", "3db", "tdsr")
+DEMO_CONDITIONS = ("los", "drywall", "concrete", "human")
+
+
+def p2_line_scene(distances_m, n_positions: int, name: str, height_m: float = 1.0) -> dict:
+    """P2 ranging setup: responder at the origin, initiator at each distance.
+
+    ``n_positions`` placements per distance (different directions in the room,
+    hence independent multipath), both nodes ``height_m`` above the floor.
+    """
+    pos = []
+    for d in distances_m:
+        for k in range(n_positions):
+            th = 2 * np.pi * k / max(n_positions, 1)
+            pos.append([float(d * np.cos(th)), float(d * np.sin(th)), height_m])
+    return {
+        "name": name,
+        "anchors": [{"id": "A0", "position_m": [0.0, 0.0, height_m]}],
+        "tags": {"kind": "points", "positions_m": pos, "interval_s": 0.2},
+    }
+
+
+def _errors(df: pd.DataFrame) -> np.ndarray:
+    return (df["measured_distance_m"] - df["true_distance_m"]).to_numpy()
+
+
+def _stats(e: np.ndarray) -> dict:
+    q75, q25 = np.percentile(e, [75, 25])
+    return {"n": int(len(e)), "mean_m": float(np.mean(e)), "std_m": float(np.std(e)), "iqr_m": float(q75 - q25)}
+
+
+def _to_1ns(cir: np.ndarray, period_ns: float, toa: np.ndarray):
+    """P3 preprocessing: |CIR|, TDSR resampled to 1 ns by linear interpolation."""
+    a = np.abs(cir)
+    if abs(period_ns - 1.0) < 0.05:
+        return a, period_ns, toa
+    t_src = np.arange(a.shape[1]) * period_ns
+    t_dst = np.arange(0.0, t_src[-1], 1.0)
+    idx = t_dst / period_ns
+    lo = np.floor(idx).astype(int)
+    hi = np.minimum(lo + 1, a.shape[1] - 1)
+    w = idx - lo
+    out = a[:, lo] * (1 - w) + a[:, hi] * w
+    return out, 1.0, toa * period_ns
+
+
+def p3_cir_statistics(df: pd.DataFrame, device_id: str) -> dict:
+    """P3 Table 3 statistics of one device's CIRs, processed as P3 did.
+
+    Absolute value, TDSR downsampled to 1 ns, amplitudes min-max scaled by the
+    dataset-wide minimum and maximum of the device (P3 sec. 3), then
+    significant peaks (> 25 % of the CIR's maximum, >= 2 ns apart) on the raw
+    CIR and energy / MED / RMS from the device's TOA to the end of the buffer.
+    """
+    dev = get_device(device_id)
+    sub = df[df["device"] == device_id]
+    re = np.stack(sub["cir_re"].to_numpy())
+    cir = re + 1j * np.stack(sub["cir_im"].to_numpy()) if dev.cir_complex else re
+    a, period, toa = _to_1ns(cir, dev.cir_period_ns, sub["fp_index"].to_numpy(dtype=float))
+    lo, hi = a.min(), a.max()
+    a = (a - lo) / (hi - lo)
+    st = cir_statistics(a, period, np.clip(toa, 0, a.shape[1] - 1), kind="amplitude")
+    return {
+        "n": int(len(sub)),
+        "n_peaks": float(np.mean(st["n_peaks"])),
+        "first_last_ns": float(np.nanmean(st["first_last_ns"])),
+        "energy": float(np.mean(st["energy"])),
+        "med_ns": float(np.mean(st["med_ns"])),
+        "rms_ns": float(np.mean(st["rms_ns"])),
+        "effective_length_ns": float(np.mean((a.shape[1] - toa) * period)),
+    }
+
+
+def _run(name, scene, devices, seed, repeats, out, progress, **kw) -> pd.DataFrame:
+    cfg = SimulationConfig(name=name, seed=seed, devices=devices, scene=scene, repeats=repeats, **kw)
+    run_simulation(cfg, out / "data" / name, progress=progress)
+    return read_dataset(out / "data" / name)
+
+
+def run_demo(out_dir: str | Path = "out/demo", *, quick: bool = False, seed: int = 0, progress: bool = True) -> dict:
+    """Run the demo and write the report; returns the report dictionary."""
+    out = Path(out_dir)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    n_pos, repeats = (3, 6) if quick else (12, 20)
+    distances = np.arange(1.0, 11.0)
+    frames = {}
+    for i, cond in enumerate(DEMO_CONDITIONS):
+        scene = p2_line_scene(distances, n_pos, f"p2_line_{cond}")
+        frames[cond] = _run(f"p2_{cond}", scene, DEMO_DEVICES, seed + i, repeats, out, progress, condition=cond, store_cir=True)
+    cal_scene = p2_line_scene([2.0, 5.0, 10.0], n_pos, "p2_calibration")
+    cal_df = _run("p2_calibration_los", cal_scene, DEMO_DEVICES, seed + 10, repeats, out, progress, condition="los", store_cir=False)
+    cals = {}
+    for dev in DEMO_DEVICES:
+        sub = cal_df[cal_df["device"] == dev]
+        cals[dev] = LinearRangeCalibration().fit(sub["true_distance_m"], sub["measured_distance_m"])
+
+    mix = [("los", 0.5)] + [(P3_OBSTACLE_MATERIAL[o], 0.5 / len(P3_OBSTACLE_MATERIAL)) for o in P3_OBSTACLE_MATERIAL]
+    merged: dict[str, float] = {}
+    for c, w in mix:
+        merged[c] = merged.get(c, 0.0) + w
+    mixed_scene = p2_line_scene(distances, n_pos * 2, "p3_mixed")
+    mixed = _run("p3_mixed", mixed_scene, DEMO_DEVICES, seed + 20, max(2, repeats // 2), out, progress, conditions=tuple(merged.items()), store_cir=True)
+
+    report = _build_report(frames, cals, mixed, quick=quick)
+    report["runtime_s"] = round(time.time() - t0, 1)
+    from .plots import demo_figures
+
+    report["figures"] = demo_figures(frames, cals, mixed, out / "figures")
+    (out / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
+    (out / "report.md").write_text(_markdown(report))
+    return report
+
+
+def _build_report(frames, cals, mixed, *, quick: bool) -> dict:
+    rng_err: dict = {}
+    rng_raw: dict = {}
+    for dev in DEMO_DEVICES:
+        rng_err[dev], rng_raw[dev] = {}, {}
+        for cond, df in frames.items():
+            sub = df[df["device"] == dev]
+            e_raw = _errors(sub)
+            e_cal = cals[dev].transform(sub["measured_distance_m"].to_numpy()) - sub["true_distance_m"].to_numpy()
+            rng_err[dev][cond] = _stats(e_cal)
+            rng_raw[dev][cond] = _stats(e_raw)
+    cir = {dev: p3_cir_statistics(mixed, dev) for dev in DEMO_DEVICES}
+    nlos_small = {}
+    medians: dict = {}
+    for dev in DEMO_DEVICES:
+        sub = mixed[mixed["device"] == dev]
+        e = cals[dev].transform(sub["measured_distance_m"].to_numpy()) - sub["true_distance_m"].to_numpy()
+        nl = sub["condition"].to_numpy() != "los"
+        nlos_small[dev] = float(np.mean(np.abs(e[nl]) < 0.15))
+        medians[dev] = {c: float(np.median(e[sub["condition"].to_numpy() == c])) for c in sorted(set(sub["condition"]))}
+    energy = {}
+    for dev in DEMO_DEVICES:
+        try:
+            energy[dev] = get_device(dev).energy_per_exchange_j("ss_twr") * 1e6
+        except ValueError:
+            energy[dev] = None
+    return {
+        "quick": quick,
+        "generator": {
+            "range_error": rng_err,
+            "range_error_raw": rng_raw,
+            "p2_calibration": {d: {"p0": c.p0_, "p1_m": c.p1_} for d, c in cals.items()},
+            "cir_stats": cir,
+            "p3_mixed_nlos_share_abs_error_below_0_15_m": nlos_small,
+            "p3_mixed_median_error_m": medians,
+            "energy_per_ss_twr_uj": energy,
+        },
+        "reference": {
+            "thesis_table_3_3": THESIS_TABLE_3_3,
+            "p3_table_3": P3_TABLE_3,
+            "p3_table_2": P3_TABLE_2,
+            "p3_obstacle_material": P3_OBSTACLE_MATERIAL,
+            "thesis_energy_uj": THESIS_ENERGY_UJ,
+        },
+    }
+
+
+def _markdown(rep: dict) -> str:
+    g, ref = rep["generator"], rep["reference"]
+    L = ["# uwbml demo: per-device synthetic ranging vs the seeds' measurements", ""]
+    L += [
+        f"Run time {rep.get('runtime_s', '?')} s{' (quick mode: few links, noisy statistics)' if rep['quick'] else ''}.",
+        "Setup: P2 ranging line (1-10 m, both nodes 1 m above a concrete floor, 802.15.4a office LOS multipath);",
+        "errors after P2's linear calibration (appendix A, eqs. 16-17) fitted per device on simulated LOS at 2, 5, 10 m.",
+        "",
+        "## Ranging error vs thesis Table 3.3 (m): simulated | thesis",
+        "",
+        "| device | condition | n | mean | mean (thesis) | std | std (thesis) | IQR | IQR (thesis) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for dev, conds in g["range_error"].items():
+        for c, s in conds.items():
+            t = ref["thesis_table_3_3"].get(dev, {}).get(c)
+            tt = [f"{v:.2f}" for v in t] if t else ["-", "-", "-"]
+            L.append(f"| {dev} | {c} | {s['n']} | {s['mean_m']:.3f} | {tt[0]} | {s['std_m']:.3f} | {tt[1]} | {s['iqr_m']:.3f} | {tt[2]} |")
+    L += ["", "Raw (uncalibrated) mean error, m: " + ", ".join(
+        f"{d} {c} {s['mean_m']:.3f}" for d, cs in g["range_error_raw"].items() for c, s in cs.items() if c == "los"), ""]
+    L += ["## CIR statistics vs P3 Table 3 (P3-mixed campaign, P3 preprocessing)", "",
+          "| device | n | N_p | N_p (P3) | first-last ns | (P3) | energy | (P3) | MED ns | (P3) | RMS ns | (P3) | effective length ns |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for dev, s in g["cir_stats"].items():
+        p = ref["p3_table_3"].get(dev)
+        pv = [p[k] if p else "-" for k in ("n_peaks", "first_last_ns", "energy", "med_ns", "rms_ns")]
+        L.append(f"| {dev} | {s['n']} | {s['n_peaks']:.2f} | {pv[0]} | {s['first_last_ns']:.1f} | {pv[1]} | {s['energy']:.2f} | {pv[2]} | {s['med_ns']:.1f} | {pv[3]} | {s['rms_ns']:.1f} | {pv[4]} | {s['effective_length_ns']:.0f} |")
+    L += ["", "P3 reports effective lengths of 278 ns (DW3000), 17 ns (TDSR), 125 ns (3db).", ""]
+    L += ["## P3-style mixed obstacles", "",
+          "Share of NLOS errors with |e| < 0.15 m (P3 sec. 5.1: at least 50 %): " + ", ".join(
+              f"{d} {v:.2f}" for d, v in g["p3_mixed_nlos_share_abs_error_below_0_15_m"].items()), "",
+          "Median error per condition (m), simulated; P3 Table 2 obstacles map to materials as " + ", ".join(
+              f"{k}->{v}" for k, v in ref["p3_obstacle_material"].items()), "",
+          "| device | " + " | ".join(sorted(next(iter(g["p3_mixed_median_error_m"].values())))) + " |",
+          "|---|" + "---|" * len(next(iter(g["p3_mixed_median_error_m"].values())))]
+    for dev, m in g["p3_mixed_median_error_m"].items():
+        L.append(f"| {dev} | " + " | ".join(f"{m[c]:.2f}" for c in sorted(m)) + " |")
+    L += ["", "P3 Table 2 medians (m): " + "; ".join(
+        f"{d}: " + ", ".join(f"{k} {v:.2f}" for k, v in t.items()) for d, t in ref["p3_table_2"].items()), ""]
+    L += ["## Energy per SS-TWR exchange (tag, TX + RX), uJ", "",
+          ", ".join(f"{d}: {v:.1f}" if v is not None else f"{d}: unknown (no published power)" for d, v in g["energy_per_ss_twr_uj"].items())
+          + f" (thesis: DW1000 {ref['thesis_energy_uj']['dw1000']:.0f}, 3db {ref['thesis_energy_uj']['3db']:.0f})", ""]
+    L += ["## Figures", ""] + [f"![{Path(f).stem}](figures/{Path(f).name})" for f in rep.get("figures", [])]
+    return "\n".join(L) + "\n"
