@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import inspect
 import json
 import os
 import platform
@@ -52,31 +53,34 @@ from uwbml.channel.pathloss import SPEED_OF_LIGHT_M_S
 from uwbml.devices import get_device
 from uwbml.rng import as_generator, child_seed
 from uwbml.sim import cir as cir_mod
+from uwbml.sim import simulator
 from uwbml.sim.config import SimulationConfig
 from uwbml.sim.links import LinkBatch
-from uwbml.sim import simulator
 
 #: distances of the benchmark links (m)
 DISTANCE_RANGE_M = (1.0, 10.0)
 
-#: functions timed by ``--profile`` (module, attribute, stage name); absent ones are skipped
+#: stages timed by ``--profile``: (stage, function name, modules that may hold a reference to
+#: it); names a module lacks are skipped, so the same list profiles older code too
 PROFILE_TARGETS = [
-    ("uwbml.channel.link", "generate_sv", "generate_sv"),
-    ("uwbml.sim.simulator", "propagate", "propagate (excl. generate_sv)"),
-    ("uwbml.sim.cir", "render_cir", "render_cir"),
-    ("uwbml.sim.cir", "add_noise", "add_noise"),
-    ("uwbml.sim.cir", "noisy_cir", "noisy_cir"),
-    ("uwbml.sim.cir", "detect_first_path", "detect_first_path"),
-    ("uwbml.sim.cir", "detect_on_power", "detect_first_path"),
-    ("uwbml.sim.simulator", "detect_in_window", "detect_in_window (excl. nested)"),
-    ("uwbml.sim.simulator", "_diag_quantities", "_diag_quantities"),
-    ("uwbml.sim.simulator", "_cir_column", "_cir_column"),
-    ("uwbml.sim.simulator", "_cir_columns", "_cir_column"),
-    ("uwbml.sim.simulator", "_diag_column", "_diag_column"),
-    ("uwbml.sim.simulator", "_base_columns", "_base_columns"),
-    ("uwbml.sim.simulator", "_effects_offsets", "effects"),
-    ("uwbml.sim.simulator", "_finish", "_finish (table)"),
-    ("uwbml.sim.simulator", "simulate_links", "simulate_links (rest)"),
+    ("generate_sv", "generate_sv", ("uwbml.channel.link",)),
+    ("propagate (excl. generate_sv)", "propagate", ("uwbml.sim.simulator",)),
+    ("render_cir", "render_cir_window", ("uwbml.sim.cir", "uwbml.sim.simulator")),
+    ("render_cir", "render_cir", ("uwbml.sim.cir", "uwbml.sim.simulator")),
+    ("add_noise", "add_noise", ("uwbml.sim.cir", "uwbml.sim.simulator")),
+    ("add_noise", "noisy_planes", ("uwbml.sim.cir", "uwbml.sim.simulator")),
+    ("detect_first_path", "_magnitude", ("uwbml.sim.simulator",)),
+    ("detect_first_path", "detect_first_path", ("uwbml.sim.cir", "uwbml.sim.simulator")),
+    ("detect_in_window (excl. nested)", "detect_in_window", ("uwbml.sim.simulator",)),
+    ("energy_samples", "energy_samples", ("uwbml.sim.cir", "uwbml.sim.simulator")),
+    ("_diag_quantities", "_diag_quantities", ("uwbml.sim.simulator",)),
+    ("_cir_column", "_cir_column", ("uwbml.sim.simulator",)),
+    ("_diag_column", "_diag_column", ("uwbml.sim.simulator",)),
+    ("_base_columns", "_base_columns", ("uwbml.sim.simulator",)),
+    ("effects", "_effects_offsets", ("uwbml.sim.simulator",)),
+    ("_finish (table)", "_finish", ("uwbml.sim.simulator",)),
+    ("per-block rest (SNR, powers, CIR scaling)", "_cir_block", ("uwbml.sim.simulator",)),
+    ("simulate_links rest", "simulate_links", ("uwbml.sim.simulator",)),
 ]
 
 
@@ -111,7 +115,11 @@ def _reference_toa(cir: np.ndarray, device, lead_taps: float) -> float:
             le = k
             break
     s0, s1 = mag[le - 1], mag[le]
-    frac = (thr - s0) / (s1 - s0) if (s1 > s0 and s0 < thr) else 1.0
+    frac = 1.0
+    if s1 > s0 and s0 < thr:
+        # the detector interpolates the crossing on the log amplitude (uwbml.sim.cir)
+        l0, l1 = np.log(max(s0, 1e-30)), np.log(max(s1, 1e-30))
+        frac = (np.log(thr) - l0) / (l1 - l0)
     return le - 1 + min(max(frac, 0.0), 1.0) + lead_taps
 
 
@@ -172,13 +180,14 @@ class StageTimer:
         self._undo: list[tuple[object, str, object]] = []
 
     def wrap(self, targets) -> None:
-        for mod_name, attr, stage in targets:
-            mod = import_module(mod_name)
-            fn = getattr(mod, attr, None)
-            if fn is None or getattr(fn, "_stage_timed", False):
-                continue
-            self._undo.append((mod, attr, fn))
-            setattr(mod, attr, self._timed(fn, stage))
+        for stage, attr, modules in targets:
+            for mod_name in modules:
+                mod = import_module(mod_name)
+                fn = getattr(mod, attr, None)
+                if fn is None or getattr(fn, "_stage_timed", False):
+                    continue
+                self._undo.append((mod, attr, fn))
+                setattr(mod, attr, self._timed(fn, stage))
 
     def _timed(self, fn, stage):
         @functools.wraps(fn)
@@ -204,12 +213,21 @@ class StageTimer:
 
 
 # ---- modes --------------------------------------------------------------------------
+def _thread_kwargs(threads: int | None) -> dict:
+    """``n_threads=`` for simulate_links when asked for and supported (older code lacks it)."""
+    if threads is None or "n_threads" not in inspect.signature(simulator.simulate_links).parameters:
+        return {}
+    return {"n_threads": threads}
+
+
 def run_throughput(args) -> dict:
     cfg = SimulationConfig(store_cir=True, devices=(args.device,))
     dev = get_device(args.device)
     rng = np.random.default_rng(args.seed)
+    # the stage timer is not thread-safe: profile on one thread
+    kw = _thread_kwargs(1 if args.profile else args.threads)
     # warm-up: config loading, crossing-lead calibration, lazy imports
-    simulator.simulate_links(benchmark_links(args.warmup, rng), dev, rng, config=cfg)
+    simulator.simulate_links(benchmark_links(args.warmup, rng), dev, rng, config=cfg, **kw)
 
     timer = StageTimer() if args.profile else None
     if timer:
@@ -219,7 +237,7 @@ def run_throughput(args) -> dict:
     n_rows = 0
     t0 = time.perf_counter()
     for links in tqdm(batches, desc=f"simulate {args.device}", unit="batch", file=sys.stderr, disable=args.quiet):
-        n_rows += simulator.simulate_links(links, dev, rng, config=cfg).table.num_rows
+        n_rows += simulator.simulate_links(links, dev, rng, config=cfg, **kw).table.num_rows
     elapsed = time.perf_counter() - t0
     if timer:
         timer.restore()
@@ -228,6 +246,7 @@ def run_throughput(args) -> dict:
         "environment": cfg.channel.environment,
         "cir_taps": dev.cir_taps,
         "batch_size": args.batch_size,
+        "n_threads": kw.get("n_threads", "default"),
         "n_measurements": args.n,
         "n_rows": n_rows,
         "elapsed_s": round(elapsed, 3),
@@ -244,7 +263,7 @@ def run_throughput(args) -> dict:
         ref_err = reference_measurements(ref_links, dev, rng)
         ref_elapsed = time.perf_counter() - t0
         # the vectorised simulator on the same number of links, for a like-for-like error check
-        vec = simulator.simulate_links(benchmark_links(max(args.reference_n, 2000), rng), dev, rng, config=cfg).table
+        vec = simulator.simulate_links(benchmark_links(max(args.reference_n, 2000), rng), dev, rng, config=cfg, **kw).table
         vec_err = vec["truth_toa_error_m"].to_numpy()
         out.update(
             reference_n=args.reference_n,
@@ -281,7 +300,7 @@ def run_stream(args) -> dict:
             size = min(args.shard_rows, args.stream - k * args.shard_rows)
             seed = child_seed(args.seed, args.device, k)
             rng = as_generator(seed)
-            res = simulator.simulate_links(benchmark_links(size, rng), dev, rng, config=cfg)
+            res = simulator.simulate_links(benchmark_links(size, rng), dev, rng, config=cfg, **_thread_kwargs(args.threads))
             writer.write_shard(k, res.table, seed=[int(x) for x in seed.entropy], skipped=res.skipped)
             n_rows += res.table.num_rows
             bar.update(size)
@@ -313,7 +332,8 @@ def main(argv=None) -> int:
     p.add_argument("--warmup", type=int, default=2_000, help="links simulated before timing")
     p.add_argument("--reference-n", type=int, default=300, help="measurements of the Python-loop reference (0: skip)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--profile", action="store_true", help="report exclusive time per pipeline stage")
+    p.add_argument("--threads", type=int, default=None, help="n_threads for simulate_links (default: its own)")
+    p.add_argument("--profile", action="store_true", help="report exclusive time per pipeline stage (one thread)")
     p.add_argument("--stream", type=int, default=0, metavar="N", help="only stream N CIRs to parquet shards")
     p.add_argument("--shard-rows", type=int, default=20_000, help="rows per shard in --stream mode")
     p.add_argument("--tmp-dir", default=None, help="where the --stream shards go (default: system temp)")

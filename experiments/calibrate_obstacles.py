@@ -7,15 +7,18 @@ and NLOS with drywall, concrete and a human body.
 What is fitted, stage by stage (each stage a Nelder-Mead on a fixed-seed, hence
 deterministic, objective):
 
-1. ``los``: the K-factor at 1 m of the office environment and the processing
-   gain (hence the CIR SNR) of each device.
+0. ``p3_cir``: the K-factor at 1 m of the office environment, from P3 Table 3
+   (significant peaks, first-to-last peak delay, MED, RMS delay spread of DW3000,
+   3db and TDSR CIRs on a P3-style mixed campaign).
+1. ``los``: the processing gain (hence the CIR SNR) of each device.
 
 Errors are compared after P2's linear calibration (P2 appendix A, eqs. (16)-(17):
 a per-device linear fit of measured vs true distance on LOS data at 2, 5 and
 10 m, applied to every condition), because that is how Table 3.3 was measured.
 2. ``drywall``, ``concrete``: excess delay and attenuation of the slab.
-3. ``human``: direct-path and early-multipath attenuation, and the creeping-wave
-   (diffraction) delay and gain.
+3. ``human``: direct-path attenuation, the span of blocked early multipath, the
+   creeping-wave (diffraction) delay, spread and gain, the DW1000 processing gain and
+   the 3db detection threshold (only NLOS constrains those two).
 
 The fitted values are written into ``configs/`` (devices, environments,
 materials) and the fit record into ``configs/calibration/table33_fit.json``.
@@ -38,14 +41,11 @@ import numpy as np
 import yaml
 from scipy.optimize import minimize
 
-from uwbml.channel.link import ChannelConfig
 from uwbml.channel.obstacles import Material, load_materials
 from uwbml.devices import get_device
-from uwbml.mitigation.calibration import LinearRangeCalibration
+from uwbml.evaluation.campaigns import error_stats, p2_errors, p3_cir_stats
+from uwbml.evaluation.reference import P3_TABLE_3
 from uwbml.paths import config_dir
-from uwbml.sim.config import SimulationConfig
-from uwbml.sim.links import LinkBatch
-from uwbml.sim.simulator import simulate_links
 
 #: thesis Table 3.3: (mean, std, IQR) in metres
 TABLE_3_3 = {
@@ -55,53 +55,17 @@ TABLE_3_3 = {
 DEVICES = ("dw1000", "3db")
 
 
-def p2_links(condition: str, n_per_distance: int) -> LinkBatch:
-    """P2 ranging line: responder at the origin, initiator at 1..10 m, both 1 m high."""
-    d = np.repeat(np.arange(1.0, 11.0), n_per_distance)
-    n = len(d)
-    return LinkBatch.from_positions(
-        np.tile([0.0, 0.0, 1.0], (n, 1)),
-        np.c_[d, np.zeros(n), np.ones(n)],
-        condition=condition,
-        anchor_id="A0",
-        epoch=np.arange(n),
-    )
-
-
-def error_stats(errors: np.ndarray) -> tuple[float, float, float]:
-    q75, q25 = np.percentile(errors, [75, 25])
-    return float(np.mean(errors)), float(np.std(errors)), float(q75 - q25)
-
-
-def p2_calibration(device, *, materials, k0_db, n_per_distance, repeats, seed) -> LinearRangeCalibration:
-    """P2 appendix A: linear fit on LOS measurements at 2, 5 and 10 m."""
-    cfg = SimulationConfig(devices=(device.id,), store_cir=False, channel=ChannelConfig(k0_db=k0_db))
-    d = np.repeat([2.0, 5.0, 10.0], n_per_distance * 3)
-    n = len(d)
-    links = LinkBatch.from_positions(np.tile([0.0, 0.0, 1.0], (n, 1)), np.c_[d, np.zeros(n), np.ones(n)], anchor_id="A0")
-    t = simulate_links(links, device, seed, config=cfg, repeats=repeats, materials=materials).table
-    return LinearRangeCalibration().fit(t.column("true_distance_m").to_numpy(), t.column("measured_distance_m").to_numpy())
-
-
-def simulate_errors(device, condition, *, materials, k0_db, n_per_distance, repeats, seed, calibrate=True) -> np.ndarray:
-    """Ranging errors on the P2 line, after P2's linear calibration (as Table 3.3 reports them)."""
-    cfg = SimulationConfig(devices=(device.id,), store_cir=False, channel=ChannelConfig(k0_db=k0_db))
-    res = simulate_links(
-        p2_links(condition, n_per_distance), device, seed, config=cfg, repeats=repeats, materials=materials
-    )
-    t = res.table
-    measured = t.column("measured_distance_m").to_numpy()
-    if calibrate:
-        cal = p2_calibration(device, materials=materials, k0_db=k0_db, n_per_distance=n_per_distance, repeats=repeats, seed=seed + 77)
-        measured = cal.transform(measured)
-    return measured - t.column("true_distance_m").to_numpy()
-
-
 def loss(stats, ref) -> float:
+    """Squared misfit of (mean, std, IQR), plus hinge terms that keep the fit inside the
+    acceptance bands of issue 2 (mean within 0.05 m, std within a factor 1.5) with a margin
+    (0.04 m, factor 1.4) wherever the model can reach them."""
     m, s, q = stats
     mr, sr, qr = ref
+    s, q = max(s, 1e-4), max(q, 1e-4)
     # 1.5 cm on the mean and 15 % on the spreads weigh the same
-    return ((m - mr) / 0.015) ** 2 + (np.log(max(s, 1e-4) / sr) / 0.15) ** 2 + 0.5 * (np.log(max(q, 1e-4) / qr) / 0.2) ** 2
+    base = ((m - mr) / 0.015) ** 2 + (np.log(s / sr) / 0.15) ** 2 + 0.5 * (np.log(q / qr) / 0.2) ** 2
+    hinge = (max(0.0, abs(m - mr) - 0.04) / 0.005) ** 2 + (max(0.0, abs(np.log(s / sr)) - np.log(1.4)) / 0.02) ** 2
+    return base + hinge
 
 
 def _with(mat: Material, **upd) -> Material:
@@ -117,7 +81,7 @@ def _with(mat: Material, **upd) -> Material:
 
 class Fit:
     def __init__(self, quick: bool):
-        self.n_per_distance = 20 if quick else 40
+        self.n_positions = 8 if quick else 24
         self.repeats = 3 if quick else 5
         self.maxiter = 40 if quick else 120
         self.materials = dict(load_materials())
@@ -128,12 +92,15 @@ class Fit:
         self.record: dict = {"stages": {}}
 
     def stats(self, condition: str, materials=None, devices=None, k0=None) -> dict:
+        # the human-body case is the widest (std ~0.3 m): 2.5x more positions keep the
+        # standard error of its mean near 1 cm, so the fit does not chase one seed's noise
+        n_pos = self.n_positions * (5 if condition == "human" else 2) // 2
         out = {}
         for i, d in enumerate(DEVICES):
             dev = (devices or self.devices)[d]
-            e = simulate_errors(
+            e = p2_errors(
                 dev, condition, materials=materials or self.materials, k0_db=self.k0_db if k0 is None else k0,
-                n_per_distance=self.n_per_distance, repeats=self.repeats, seed=1000 + i,
+                n_positions=n_pos, repeats=self.repeats, seed=1000 + i,
             )
             out[d] = error_stats(e)
         return out
@@ -142,41 +109,87 @@ class Fit:
         st = self.stats(condition, **kw)
         return sum(loss(st[d], TABLE_3_3[d][condition]) for d in DEVICES)
 
+    def stage_p3_cir(self):
+        """K-factor of the office environment from P3 Table 3 (CIR statistics of DW3000, 3db,
+        TDSR on the P3-mixed campaign): the diffuse-to-direct energy ratio is what sets the
+        number of significant peaks and the first-to-last peak delay, while LOS ranging
+        statistics hardly depend on it."""
+        from scipy.optimize import minimize_scalar
+
+        from uwbml.devices import get_device
+
+        keys = ("n_peaks", "first_last_ns", "med_ns", "rms_ns")
+        devs = {d: get_device(d) for d in P3_TABLE_3}
+        devs.update({d: self.devices[d] for d in DEVICES if d in devs})
+
+        def f(k0):
+            tot = 0.0
+            for i, (d, ref) in enumerate(P3_TABLE_3.items()):
+                st = p3_cir_stats(devs[d], seed=2000 + i, n_positions=self.n_positions // 2, materials=self.materials, k0_db=float(k0))
+                tot += sum((np.log(max(st[k], 1e-3) / ref[k]) / 0.3) ** 2 for k in keys)
+            return tot
+
+        res = minimize_scalar(f, bounds=(-6.0, 12.0), method="bounded", options={"xatol": 0.2, "maxiter": 25})
+        self.k0_db = float(res.x)
+        stats = {d: p3_cir_stats(devs[d], seed=2000 + i, n_positions=self.n_positions // 2, materials=self.materials, k0_db=self.k0_db)
+                 for i, d in enumerate(P3_TABLE_3)}
+        self.record["stages"]["p3_cir"] = {"keys": ["office_los.k0_db"], "x": [self.k0_db], "loss": float(res.fun), "stats": stats}
+
     def stage_los(self):
         def unpack(x):
-            k0, g_dw, g3 = x
+            g_dw, g3 = x
             devs = {
                 "dw1000": _dev(self.devices["dw1000"], gain=g_dw),
                 "3db": _dev(self.devices["3db"], gain=g3),
             }
-            return k0, devs
+            return self.k0_db, devs
 
         def f(x):
             k0, devs = unpack(x)
             return self.objective("los", devices=devs, k0=k0)
 
-        x0 = [self.k0_db, self.devices["dw1000"].link.processing_gain_db, self.devices["3db"].link.processing_gain_db]
-        res = minimize(f, x0, method="Nelder-Mead", options={"maxiter": self.maxiter, "xatol": 0.1, "fatol": 0.05, "initial_simplex": _simplex(x0, [4, 4, 6])})
+        x0 = [self.devices["dw1000"].link.processing_gain_db, self.devices["3db"].link.processing_gain_db]
+        res = minimize(f, x0, method="Nelder-Mead", options={"maxiter": self.maxiter, "xatol": 0.1, "fatol": 0.05, "initial_simplex": _simplex(x0, [4, 6])})
         self.k0_db, self.devices = unpack(res.x)
         self.record["stages"]["los"] = {"x": res.x.tolist(), "loss": float(res.fun), "stats": self.stats("los")}
 
     def stage_material(self, name: str, keys: list[str], steps: list[float]):
+        """Fit material ``name``; keys ``dev:<id>:<section>.<field>`` fit device parameters too."""
         mat0 = self.materials[name]
+        mkeys = [k for k in keys if not k.startswith("dev:")]
+        dkeys = [k for k in keys if k.startswith("dev:")]
 
         def build(x):
-            # every fitted quantity is a non-negative physical size except a relative gain
-            upd = {k: (float(v) if "gain" in k else max(float(v), 0.0)) for k, v in zip(keys, x, strict=True)}
-            return _with(mat0, **upd)
+            vals = dict(zip(keys, (float(v) for v in x), strict=True))
+            # every fitted quantity is a non-negative physical size, except a diffracted
+            # path's gain, which must stay under the unobstructed direct path (<= -3 dB)
+            upd = {k: (min(vals[k], -3.0) if "gain" in k else max(vals[k], 0.0)) for k in mkeys}
+            devs = dict(self.devices)
+            for k in dkeys:
+                _, dev_id, path = k.split(":")
+                section, field = path.split(".")
+                dev = devs[dev_id]
+                devs[dev_id] = dev.model_copy(update={section: getattr(dev, section).model_copy(update={field: max(vals[k], 0.0)})})
+            return _with(mat0, **upd), devs
 
         def f(x):
             mats = dict(self.materials)
-            mats[name] = build(x)
-            return self.objective(name, materials=mats)
+            mats[name], devs = build(x)
+            return self.objective(name, materials=mats, devices=devs)
 
-        x0 = [_get(mat0, k) for k in keys]
+        x0 = [_get(mat0, k) for k in mkeys] + [_get_dev(self.devices, k) for k in dkeys]
+        keys = mkeys + dkeys
+        steps = [steps[keys.index(k)] if False else st for k, st in zip(keys, steps, strict=True)]
         res = minimize(f, x0, method="Nelder-Mead", options={"maxiter": self.maxiter, "xatol": 0.01, "fatol": 0.05, "initial_simplex": _simplex(x0, steps)})
-        self.materials[name] = build(res.x)
-        self.record["stages"][name] = {"keys": keys, "x": [_get(self.materials[name], k) for k in keys], "loss": float(res.fun), "stats": self.stats(name)}
+        self.materials[name], self.devices = build(res.x)
+        fitted = [_get(self.materials[name], k) for k in mkeys] + [_get_dev(self.devices, k) for k in dkeys]
+        self.record["stages"][name] = {"keys": keys, "x": fitted, "loss": float(res.fun), "stats": self.stats(name)}
+
+
+def _get_dev(devices, key: str) -> float:
+    _, dev_id, path = key.split(":")
+    section, field = path.split(".")
+    return float(getattr(getattr(devices[dev_id], section), field))
 
 
 def _get(mat: Material, key: str) -> float:
@@ -218,9 +231,12 @@ def write_back(fit: Fit) -> None:
     for d in DEVICES:
         dev = fit.devices[d]
         _set_scalar(cdir / "devices" / f"{d}.yaml", "processing_gain_db", dev.link.processing_gain_db)
+        _set_scalar(cdir / "devices" / f"{d}.yaml", "noise_threshold_multiple", dev.toa.noise_threshold_multiple)
     envp = cdir / "channel" / "environments.yaml"
     text = envp.read_text()
-    text = re.sub(r"(office_los:\s*\{sv: office_los, k0_db: )[-0-9.]+", lambda m: f"{m.group(1)}{fit.k0_db:.2f}", text)
+    text, k = re.subn(r"(office_los:\s*\{sv: office_los,\s*k0_db: )[-0-9.]+", lambda m: f"{m.group(1)}{fit.k0_db:.2f}", text)
+    if k != 1:
+        raise RuntimeError(f"office_los k0_db not found in {envp}")
     envp.write_text(text)
     mpath = cdir / "obstacles" / "materials.yaml"
     header = "".join(line for line in mpath.read_text().splitlines(keepends=True) if line.startswith("#"))
@@ -241,25 +257,33 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer links and iterations (smoke run)")
     ap.add_argument("--dry-run", action="store_true", help="fit but do not write configs")
-    ap.add_argument("--stages", default="los,drywall,concrete,human")
+    ap.add_argument("--stages", default="p3_cir,los,human,drywall,concrete,human", help="comma-separated, run in order (repeats allowed: coordinate descent)")
     args = ap.parse_args(argv)
     fit = Fit(args.quick)
     stages = args.stages.split(",")
-    if "los" in stages:
-        fit.stage_los()
-        print("los", fit.record["stages"]["los"], flush=True)
-    for name, keys, steps in [
+    material_stages = {
         # slab: excess delay (mean, spread) and the attenuation of the direct path and of the
         # multipath crossing the same slab
-        ("drywall", ["excess_delay_m.mean", "excess_delay_m.std", "direct_attenuation_db.mean", "multipath_attenuation_db.mean"], [0.03, 0.03, 2.0, 2.0]),
-        ("concrete", ["excess_delay_m.mean", "excess_delay_m.std", "direct_attenuation_db.mean", "multipath_attenuation_db.mean"], [0.05, 0.03, 3.0, 3.0]),
-        ("human", ["direct_attenuation_db.mean", "early_attenuation_db.mean", "early_block_ns", "diffraction.relative_gain_db.mean", "diffraction.excess_delay_m.mean", "diffraction.excess_delay_m.std"], [5.0, 4.0, 2.0, 4.0, 0.15, 0.1]),
-    ]:
-        if name in stages:
+        "drywall": (["excess_delay_m.mean", "excess_delay_m.std", "direct_attenuation_db.mean", "multipath_attenuation_db.mean"], [0.03, 0.03, 2.0, 2.0]),
+        "concrete": (["excess_delay_m.mean", "excess_delay_m.std", "direct_attenuation_db.mean", "multipath_attenuation_db.mean"], [0.05, 0.03, 3.0, 3.0]),
+        # body: blocked direct path, blocked early multipath, creeping wave; the DW1000 SNR and
+        # the 3db threshold are fitted here too, because only NLOS constrains them (in LOS the
+        # leading-edge ripple, not the noise, sets the spread)
+        "human": (["direct_attenuation_db.mean", "early_block_ns", "diffraction.relative_gain_db.mean", "diffraction.excess_delay_m.mean",
+                   "diffraction.excess_delay_m.std", "dev:dw1000:link.processing_gain_db", "dev:3db:toa.noise_threshold_multiple"],
+                  [5.0, 1.0, 3.0, 0.15, 0.1, 4.0, 5.0]),
+    }
+    for name in stages:
+        if name == "los":
+            fit.stage_los()
+        elif name == "p3_cir":
+            fit.stage_p3_cir()
+        else:
+            keys, steps = material_stages[name]
             fit.stage_material(name, keys, steps)
-            print(name, fit.record["stages"][name], flush=True)
-            if not args.dry_run:
-                write_back(fit)  # after every stage, so a long fit keeps what it has
+        print(name, fit.record["stages"][name], flush=True)
+        if not args.dry_run:
+            write_back(fit)  # after every stage, so a long fit keeps what it has
     if not args.dry_run:
         write_back(fit)
         print("configs updated", flush=True)

@@ -51,10 +51,16 @@ def test_clean_path_at_calibration_snr_is_located(dev_id):
     err_ns = (det.toa_index - f0) * dev.cir_period_ns
     # averaged over the sampling phase the lead is exactly calibrated out
     assert abs(np.mean(err_ns)) < 1e-3
-    # the log-domain interpolation of the crossing leaves a ripple over the sampling phase:
-    # < 0.1 ns (3 cm) at 1-ns sampling; for the RF-sampled TDSR the carrier (233 ps period)
-    # moves the first |x| sample over threshold by up to ~1.5 scan bins (90 ps)
-    assert np.max(np.abs(err_ns)) < 0.1
+    # the linear interpolation of the crossing leaves a ripple over the sampling phase:
+    # ~0.25 sample at 1 ns (Gaussian edge sampled at ~2 sigma); for the RF-sampled TDSR
+    # the carrier (233 ps period) moves the first |x| sample over threshold by ~1.5 bins
+    assert np.max(np.abs(err_ns)) < 0.3
+    log_dev = dev.model_copy(update={"toa": dev.toa.model_copy(update={"interpolation": "log"})})
+    det_log = detect_first_path(_clean_samples(ch, log_dev, f0, dev.cir_taps), log_dev, noise=expected_noise_stats(dev))
+    err_log = (det_log.toa_index - f0) * dev.cir_period_ns
+    assert abs(np.mean(err_log)) < 1e-3
+    if dev.cir_kind != "rf_real":  # log interpolation of a Gaussian edge: ~3x smaller ripple
+        assert np.std(err_log) < 0.5 * np.std(err_ns)
     assert crossing_lead_taps(dev) > 0
 
 
@@ -87,16 +93,17 @@ def test_nlos_error_emerges_when_the_direct_path_is_under_the_threshold(dev_id):
     late_ns = 4.0
     from uwbml.sim.cir import simulate_direction
 
-    # direct 6 dB under the detection threshold, the later path 20 dB over it
+    # direct 6 dB under the detection threshold, the later path at the calibration SNR (so the
+    # level-dependent lead of the crossing is calibrated out and only the path choice remains)
     thr_db = 20 * np.log10(dev.toa.noise_threshold_multiple / np.sqrt(2)) if dev.cir_kind != "energy" else 10 * np.log10(1 + dev.toa.noise_threshold_multiple / np.sqrt(2))
-    ch = _two_ray_channel(n, dev, thr_db - 6, thr_db + 20, late_ns)
+    ch = _two_ray_channel(n, dev, thr_db - 6, dev.toa.calibration_snr_db, late_ns)
     f0 = rng.uniform(*dev.toa.first_path_index, n)
     batch, _ = simulate_direction(ch, dev, f0, rng)
     err_ns = (batch.detection.toa_index - f0) * dev.cir_period_ns
     # locked onto the later ray (within a quarter of the pulse width), not the direct one
     np.testing.assert_allclose(np.median(err_ns), late_ns, atol=0.25 * dev.pulse_sigma_s * 1e9 + 0.1)
 
-    ch_ok = _two_ray_channel(n, dev, thr_db + 20, thr_db + 20, late_ns)
+    ch_ok = _two_ray_channel(n, dev, dev.toa.calibration_snr_db, dev.toa.calibration_snr_db, late_ns)
     batch, _ = simulate_direction(ch_ok, dev, f0, rng)
     assert abs(np.median((batch.detection.toa_index - f0) * dev.cir_period_ns)) < 0.3
 

@@ -7,7 +7,11 @@
 #   model's path-loss exponent n (uwbml.channel.pathloss.multipath_to_direct_ratio_db).
 # shadowing_db: log-normal shadowing std of the whole link (802.15.4a sigma_S; CM3 uses the
 #   report's 1.9 dB that the reference code comments out).
-office_los:      {sv: office_los,      k0_db: 6.0, shadowing_db: 1.9}
+# pdp_reference_distance_m (default 5 m): link distance at which the model's power-delay
+#   profile is taken as representative; at other distances every diffuse ray is re-weighted by
+#   the extra spreading loss of its excess path (uwbml.channel.link.propagate).  An assumption
+#   of uwbml, not a value of the 802.15.4a report (its office campaigns span ~3-28 m).
+office_los:      {sv: office_los,      k0_db: 2.17, shadowing_db: 1.9}
 office_nlos:     {sv: office_nlos,     k0_db: -6.0, shadowing_db: 3.9}
 residential_los: {sv: residential_los, k0_db: 6.0, shadowing_db: 2.22}
 residential_nlos: {sv: residential_nlos, k0_db: -6.0, shadowing_db: 3.51}

@@ -19,16 +19,16 @@ cir_complex: false
 cir_kind: energy
 cir_native_scale: 1.0e6           # arbitrary native energy unit (not dBm; P3 sec. 5.4)
 toa:
-  noise_threshold_multiple: 10
-  back_search_ns: 30
-  min_peak_ratio: 0.02
+  noise_threshold_multiple: 23.67     # in energy: mean + NTM * std of the noise energy; calibrated
+  back_search_ns: 60
+  min_peak_ratio: 0.0              # a threshold relative to the peak would bias NLOS ranges of the wide 3db pulse
   first_path_index: [129.0, 133.0]  # ~131 (issue 2 / P3 measurements)
   calibration_snr_db: 40.0
   noise_window: 100
 link:
   tx_power_dbm: -15.1             # -41.3 dBm/MHz over 380 MHz (average PSD limit)
   noise_figure_db: 6.0
-  processing_gain_db: 42.41        # pulse integration of the LRP burst
+  processing_gain_db: 45.42        # pulse integration of the LRP burst; fitted to Table 3.3
   detection_snr_db: 12.0
 diagnostics:
   - {name: PEAK_AMPL, quantity: peak_amp, unit: "native (not dBm)", description: "peak CIR envelope amplitude"}

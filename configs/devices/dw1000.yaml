@@ -18,8 +18,8 @@ cir_kind: complex_baseband
 # RXPACC = 120 (mode 14, 128-symbol preamble), so that UM 4.7.1 gives back the simulated power
 cir_native_scale: 1.4679e8
 toa:
-  noise_threshold_multiple: 13    # NTM, UM 2.5.5.4 recommended value; driver LDE_PARAM1 0x6D
-  back_search_ns: 48
+  noise_threshold_multiple: 13.00    # NTM, UM 2.5.5.4 recommended value; driver LDE_PARAM1 0x6D
+  back_search_ns: 100
   min_peak_ratio: 0.0
   first_path_index: [744.0, 748.0]
   calibration_snr_db: 40.0
@@ -27,7 +27,7 @@ toa:
 link:
   tx_power_dbm: -14.3             # -41.3 dBm/MHz over 499.2 MHz (thesis sec. 3.2.1)
   noise_figure_db: 6.0
-  processing_gain_db: 48.16        # preamble accumulation; calibrated so LOS first-path SNR ~45 dB at 5 m
+  processing_gain_db: 37.36        # preamble accumulation; fitted to Table 3.3 (experiments/calibrate_obstacles.py)
   detection_snr_db: 12.0
 diagnostics:
   - {name: FP_AMPL1, quantity: fp_ampl1, unit: "accumulator magnitude", description: "magnitude at tap floor(FP_INDEX)+1 (UM reg 0x15)"}

@@ -18,7 +18,7 @@ cir_kind: complex_baseband
 cir_native_scale: 1.4612e8
 toa:
   noise_threshold_multiple: 12
-  back_search_ns: 48
+  back_search_ns: 100
   min_peak_ratio: 0.0
   first_path_index: [710.0, 750.0]    # P3 sec. 5.2: TOAs between samples 710 and 750, quasi-random
   calibration_snr_db: 40.0
@@ -26,7 +26,7 @@ toa:
 link:
   tx_power_dbm: -13.5             # -41.3 dBm/MHz over 600 MHz
   noise_figure_db: 6.0
-  processing_gain_db: 48.16
+  processing_gain_db: 37.40        # no Table 3.3 statistics for this chip: the DW1000 value fitted by experiments/calibrate_obstacles.py
   detection_snr_db: 12.0
 diagnostics:
   - {name: PREAMBLE_POWER, quantity: rx_power_dbm, unit: dBm, description: "10 log10(C 2^21 / N^2) + 6 D - A (DW3000 UM 4.7.2)"}

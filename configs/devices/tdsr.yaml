@@ -26,7 +26,7 @@ toa:
 link:
   tx_power_dbm: -13.4             # -41.3 dBm/MHz over 620 MHz
   noise_figure_db: 6.0
-  processing_gain_db: 48.16        # pulse integration (PII)
+  processing_gain_db: 37.40        # pulse integration (PII); no Table 3.3 statistics for TDSR: the DW1000 value
   detection_snr_db: 12.0
 diagnostics:
   - {name: vPeak, quantity: peak_amp, unit: "unspecified (RangeNet)", description: "max |signal| in the leading-edge window"}

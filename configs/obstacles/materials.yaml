@@ -5,32 +5,30 @@
 # by experiments/calibrate_obstacles.py to thesis Table 3.3 and then frozen here.
 materials:
   drywall:
-    description: "gypsum wall between rooms, 12.5 cm (thesis sec. 3.2.4)"
+    description: gypsum wall between rooms, 12.5 cm (thesis sec. 3.2.4)
     reference_thickness_m: 0.125
-    excess_delay_m: {mean: 0.02, std: 0.01}
-    direct_attenuation_db: {mean: 3.0, std: 1.0}
+    excess_delay_m: {mean: 0.0, std: 0.08077210268706794}
+    direct_attenuation_db: {mean: 0.0, std: 1.0}
     multipath_delayed: true
-    multipath_attenuation_db: {mean: 3.0, std: 1.0}
+    multipath_attenuation_db: {mean: 0.0, std: 1.0}
   concrete:
-    description: "concrete wall between rooms, 29 cm (thesis sec. 3.2.4)"
+    description: concrete wall between rooms, 29 cm (thesis sec. 3.2.4)
     reference_thickness_m: 0.29
-    excess_delay_m: {mean: 0.38, std: 0.03}
-    direct_attenuation_db: {mean: 10.0, std: 2.0}
+    excess_delay_m: {mean: 0.38876641874083095, std: 0.0727722895991635}
+    direct_attenuation_db: {mean: 5.9976961807107685, std: 2.0}
     multipath_delayed: true
-    multipath_attenuation_db: {mean: 10.0, std: 2.0}
+    multipath_attenuation_db: {mean: 1.2803099514540421, std: 2.0}
   human:
-    description: "person standing in front of one node (thesis sec. 3.2.4)"
-    excess_delay_m: {mean: 0.0, std: 0.0}
-    direct_attenuation_db: {mean: 20.0, std: 5.0}
-    early_block_ns: 4.0
-    early_attenuation_db: {mean: 10.0, std: 3.0}
+    description: person standing in front of one node (thesis sec. 3.2.4)
+    direct_attenuation_db: {mean: 38.76074189663399, std: 5.0}
+    early_block_ns: 1.7926822732281944
+    early_attenuation_db: {mean: 25.0, std: 3.0}
     diffraction:
-      n_paths: 2
-      excess_delay_m: {mean: 0.25, std: 0.1}
-      relative_gain_db: {mean: -12.0, std: 3.0}
+      n_paths: 1
+      excess_delay_m: {mean: 0.7556441017295299, std: 0.5947066272726126}
+      relative_gain_db: {mean: -3.0, std: 3.0}
   metal:
-    description: "metal surface (TV screen, fridge) on the direct path (P3 Table 2)"
-    excess_delay_m: {mean: 0.0, std: 0.0}
+    description: metal surface (TV screen, fridge) on the direct path (P3 Table 2)
     direct_attenuation_db: {mean: 35.0, std: 5.0}
     early_block_ns: 3.0
     early_attenuation_db: {mean: 12.0, std: 3.0}
@@ -39,18 +37,17 @@ materials:
       excess_delay_m: {mean: 0.35, std: 0.15}
       relative_gain_db: {mean: -12.0, std: 3.0}
   wood:
-    description: "wooden door, 4 cm"
+    description: wooden door, 4 cm
     reference_thickness_m: 0.04
     excess_delay_m: {mean: 0.017, std: 0.005}
     direct_attenuation_db: {mean: 3.0, std: 1.0}
-    multipath_delayed: false
   glass:
-    description: "window glass, 1 cm"
+    description: window glass, 1 cm
     reference_thickness_m: 0.01
     excess_delay_m: {mean: 0.015, std: 0.003}
     direct_attenuation_db: {mean: 2.0, std: 1.0}
   ndp:
-    description: "no direct path: the direct path is fully blocked (e.g. behind a metal cabinet)"
+    description: 'no direct path: the direct path is fully blocked (e.g. behind a metal cabinet)'
     blocks_direct: true
     early_block_ns: 3.0
     early_attenuation_db: {mean: 10.0, std: 3.0}

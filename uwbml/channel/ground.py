@@ -6,7 +6,19 @@ import numpy as np
 
 from .pathloss import SPEED_OF_LIGHT_M_S
 
-__all__ = ["ground_reflection", "fresnel_reflection"]
+__all__ = ["ground_reflection", "ground_excess_delay_s", "fresnel_reflection"]
+
+
+def ground_excess_delay_s(horizontal_distance_m, height_a_m, height_b_m) -> np.ndarray:
+    """Excess delay of the ground-reflected path over the direct one (s).
+
+    ``(sqrt(dh^2 + (ha + hb)^2) - sqrt(dh^2 + (ha - hb)^2)) / c``, evaluated as
+    ``4 ha hb / (r_refl + r_dir) / c`` to avoid cancellation at long range.
+    """
+    dh = np.asarray(horizontal_distance_m, dtype=float)
+    ha = np.asarray(height_a_m, dtype=float)
+    hb = np.asarray(height_b_m, dtype=float)
+    return 4.0 * ha * hb / (np.hypot(dh, ha + hb) + np.hypot(dh, ha - hb)) / SPEED_OF_LIGHT_M_S
 
 
 def fresnel_reflection(grazing_angle_rad, eps_r: complex, polarisation: str = "vertical") -> np.ndarray:
@@ -16,12 +28,16 @@ def fresnel_reflection(grazing_angle_rad, eps_r: complex, polarisation: str = "v
     ``Gamma_h = (sin psi - sqrt(eps - cos^2 psi)) / (sin psi + sqrt(eps - cos^2 psi))``
     (e.g. Rappaport, Wireless Communications, sec. 4.5).  At grazing incidence both tend to -1.
 
-    >>> float(np.real(fresnel_reflection(0.0, 5.0)))
+    Real for a real (lossless) ``eps_r > 1``, complex for a lossy one.
+
+    >>> float(fresnel_reflection(0.0, 5.0))
     -1.0
     """
+    if np.isrealobj(eps_r) and not eps_r > 1:
+        raise ValueError(f"eps_r must be > 1 (relative permittivity of the ground), got {eps_r}")
     psi = np.asarray(grazing_angle_rad, dtype=float)
     s, c2 = np.sin(psi), np.cos(psi) ** 2
-    root = np.sqrt(eps_r - c2 + 0j)
+    root = np.sqrt(eps_r - c2) if np.isrealobj(eps_r) else np.sqrt(eps_r - c2 + 0j)
     if polarisation == "vertical":
         return (eps_r * s - root) / (eps_r * s + root)
     if polarisation == "horizontal":
@@ -55,4 +71,4 @@ def ground_reflection(
     d_ref = np.hypot(dh, ha + hb)
     psi = np.arctan2(ha + hb, dh)
     gam = fresnel_reflection(psi, eps_r, polarisation)
-    return (d_ref - d_dir) / SPEED_OF_LIGHT_M_S, gam * d_dir / np.maximum(d_ref, 1e-9), psi
+    return ground_excess_delay_s(dh, ha, hb), gam * d_dir / np.maximum(d_ref, 1e-9), psi

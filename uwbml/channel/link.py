@@ -189,6 +189,16 @@ def propagate(
     m_tau = mp.excess_delay_s[keep]
     m_pow = mp.amplitude[keep] ** 2
     m_ph = mp.phase_rad[keep]
+    # The S-V power-delay profile does not depend on distance, but a ray delayed by tau
+    # travelled c*tau further than the direct path and so spread more: relative to the
+    # distance at which the PDP is representative (pdp_reference_distance_m), a ray at
+    # link distance d is weighted by [d/(d + c tau) * (d_ref + c tau)/d_ref]^2 (Friis on the
+    # excess path).  Without it, at 1 m a reflection 15 m longer can match the direct path,
+    # which no room allows.
+    d_ref = float(env.get("pdp_reference_distance_m", 5.0))
+    ctau = m_tau * SPEED_OF_LIGHT_M_S
+    dm = d[m_row]
+    m_pow = m_pow * (dm / (dm + ctau) * (d_ref + ctau) / d_ref) ** 2
     tot = np.bincount(m_row, weights=m_pow, minlength=n)
     scale = np.divide(dp_pow * ratio, tot, out=np.zeros(n), where=tot > 0)
     m_pow = m_pow * scale[m_row]

@@ -62,6 +62,10 @@ class ToaEstimatorConfig(_Frozen):
         description="first-path peak SNR (dB, amplitude^2/noise var) at which the crossing offset is calibrated"
     )
     noise_window: int = Field(gt=8, description="leading samples used to estimate the noise std")
+    interpolation: Literal["linear", "log"] = Field(
+        default="linear",
+        description="how the crossing is interpolated between the two samples around the threshold",
+    )
 
     @field_validator("first_path_index")
     @classmethod

@@ -30,7 +30,14 @@ from ..io import read_dataset
 from ..mitigation.calibration import LinearRangeCalibration
 from ..sim.config import SimulationConfig
 from ..sim.simulator import run_simulation
-from .reference import P3_OBSTACLE_MATERIAL, P3_TABLE_2, P3_TABLE_3, THESIS_ENERGY_UJ, THESIS_TABLE_3_3
+from .campaigns import p3_mixture
+from .reference import (
+    P3_OBSTACLE_MATERIAL,
+    P3_TABLE_2,
+    P3_TABLE_3,
+    THESIS_ENERGY_UJ,
+    THESIS_TABLE_3_3,
+)
 
 __all__ = ["DEMO_DEVICES", "DEMO_CONDITIONS", "run_demo", "p2_line_scene", "p3_cir_statistics"]
 
@@ -131,10 +138,7 @@ def run_demo(out_dir: str | Path = "out/demo", *, quick: bool = False, seed: int
         sub = cal_df[cal_df["device"] == dev]
         cals[dev] = LinearRangeCalibration().fit(sub["true_distance_m"], sub["measured_distance_m"])
 
-    mix = [("los", 0.5)] + [(P3_OBSTACLE_MATERIAL[o], 0.5 / len(P3_OBSTACLE_MATERIAL)) for o in P3_OBSTACLE_MATERIAL]
-    merged: dict[str, float] = {}
-    for c, w in mix:
-        merged[c] = merged.get(c, 0.0) + w
+    merged = dict(p3_mixture())
     mixed_scene = p2_line_scene(distances, n_pos * 2, "p3_mixed")
     mixed = _run("p3_mixed", mixed_scene, DEMO_DEVICES, seed + 20, max(2, repeats // 2), out, progress, conditions=tuple(merged.items()), store_cir=True)
 

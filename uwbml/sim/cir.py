@@ -99,7 +99,6 @@ def render_cir(
     taps_n = int(n_taps or device.cir_taps)
     kind = kind or ("rf_real" if device.cir_kind == "rf_real" else "complex_baseband")
     T = device.cir_period_s
-    sig = device.pulse_sigma_s
     W = _half_width_taps(device)
     fc = device.centre_freq_hz + freq_offset_hz
     row = channel.row
@@ -254,12 +253,17 @@ def detect_first_path(
     r = np.arange(n)
     s1 = stat[r, le]
     s0 = stat[r, np.maximum(le - 1, 0)]
-    # interpolate the crossing on the log amplitude: on a Gaussian rising edge the log is
-    # a parabola, so this is far less sensitive to the sampling phase than a linear
-    # interpolation of the amplitude (ripple 0.04 vs 0.23 samples for DW1000)
+    # fractional crossing between the last sample under and the first over the threshold.
+    # "linear" interpolates the amplitude (the plain leading-edge detector; on a pulse
+    # sampled at ~2 sigma it leaves a sampling-phase ripple of ~0.1 sample rms, part of the
+    # chip's LOS jitter); "log" interpolates the log amplitude, a parabola on a Gaussian
+    # edge, which cuts that ripple ~3x
     with np.errstate(divide="ignore", invalid="ignore"):
-        l0, l1, lt = np.log(np.maximum(s0, 1e-30)), np.log(np.maximum(s1, 1e-30)), np.log(thr)
-        frac = np.where((s1 > s0) & (s0 < thr), (lt - l0) / (l1 - l0), 1.0)
+        if cfg.interpolation == "log":
+            l0, l1, lt = np.log(np.maximum(s0, 1e-30)), np.log(np.maximum(s1, 1e-30)), np.log(thr)
+            frac = np.where((s1 > s0) & (s0 < thr), (lt - l0) / (l1 - l0), 1.0)
+        else:
+            frac = np.where((s1 > s0) & (s0 < thr), (thr - s0) / (s1 - s0), 1.0)
     crossing = le - 1 + np.clip(frac, 0.0, 1.0)
     lead = crossing_lead_taps(device) if lead_taps is None else lead_taps
     return Detection(

@@ -46,6 +46,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from ..channel.ground import fresnel_reflection, ground_excess_delay_s
 from ..devices.profile import DeviceProfile
 from ..errors import ConfigError, DataValidationError, SimulationError
 from ..paths import config_dir
@@ -652,42 +653,8 @@ class TimestampQuantisation(RangeEffect):
 
 
 # ---- ground two-ray -----------------------------------------------------------
-def ground_excess_delay_s(horizontal_distance_m, height_a_m, height_b_m) -> np.ndarray:
-    """Excess delay of the ground-reflected path over the direct one (s).
-
-    ``(sqrt(dh^2 + (ha + hb)^2) - sqrt(dh^2 + (ha - hb)^2)) / c``, evaluated as
-    ``4 ha hb / (r_refl + r_dir) / c`` to avoid cancellation at long range.
-    """
-    dh = np.asarray(horizontal_distance_m, dtype=float)
-    ha = np.asarray(height_a_m, dtype=float)
-    hb = np.asarray(height_b_m, dtype=float)
-    r_dir = np.hypot(dh, ha - hb)
-    r_ref = np.hypot(dh, ha + hb)
-    return 4.0 * ha * hb / (r_ref + r_dir) / C
-
-
-def fresnel_reflection_coefficient(
-    grazing_rad, eps_r: float, polarisation: str = "vertical"
-) -> np.ndarray:
-    """Fresnel reflection coefficient of a lossless dielectric half-space.
-
-    ``psi`` is the grazing angle (from the ground plane)::
-
-        horizontal: (sin psi - sqrt(eps - cos^2 psi)) / (sin psi + sqrt(eps - cos^2 psi))
-        vertical:   (eps sin psi - sqrt(eps - cos^2 psi)) / (eps sin psi + sqrt(eps - cos^2 psi))
-
-    Both tend to -1 at grazing incidence; the vertical one changes sign at the
-    Brewster angle.  Real-valued for real ``eps_r > 1``.
-    """
-    if not eps_r > 1:
-        raise ValueError(f"eps_r must be > 1 (relative permittivity of the ground), got {eps_r}")
-    psi = np.asarray(grazing_rad, dtype=float)
-    s, root = np.sin(psi), np.sqrt(eps_r - np.cos(psi) ** 2)
-    if polarisation == "horizontal":
-        return (s - root) / (s + root)
-    if polarisation == "vertical":
-        return (eps_r * s - root) / (eps_r * s + root)
-    raise ValueError(f"polarisation must be 'vertical' or 'horizontal', got {polarisation!r}")
+# the ground geometry and Fresnel coefficient live in the channel layer
+fresnel_reflection_coefficient = fresnel_reflection
 
 
 def gaussian_pulse_sigma_s(bandwidth_hz: float, bandwidth_definition_db: float = 3.0) -> float:

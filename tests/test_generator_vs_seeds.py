@@ -1,0 +1,156 @@
+"""The generator's statistics against the seeds' measurements (frozen configs, fixed seeds).
+
+Thesis Table 3.3 (P2): ranging error after P2's linear calibration on the P2 line.
+Bands (issue 2): mean within 0.05 m, std within a factor 1.5.  Repeats of a static
+link share its channel, so the sample is effectively the 10 distances x 100 positions:
+the standard error of the simulated mean is 0.3 m / sqrt(1000) = 1 cm in the widest
+case (human body) and < 0.5 cm in LOS, so the bands test the model, not the dice.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uwbml.evaluation.campaigns import error_stats, p2_errors
+from uwbml.evaluation.reference import THESIS_TABLE_3_3
+
+CASES = [(dev, cond) for dev in ("dw1000", "3db") for cond in ("los", "drywall", "concrete", "human")]
+
+#: known shortfall, kept visible: behind drywall the thesis measured ranges *shorter* than in
+#: LOS after calibration (DW1000 -0.01 m, 3db -0.04 m). No mechanism of the model shortens a
+#: range behind a slab (excess delay >= 0, weaker signal -> later leading edge), and the extra
+#: spread behind drywall (DW1000 0.09 m vs 0.05 m in LOS) can only come from a positive
+#: excess-delay spread, which lifts the mean: both chips land at about +0.04 m.
+MEAN_SHORTFALL = {
+    ("dw1000", "drywall"): "no mechanism for the negative drywall bias of Table 3.3 (sim ~+0.04 m)",
+    ("3db", "drywall"): "no mechanism for the negative drywall bias of Table 3.3 (sim ~+0.04 m)",
+}
+
+
+@pytest.fixture(scope="module")
+def p2_stats():
+    out = {}
+    for i, (dev, cond) in enumerate(CASES):
+        out[dev, cond] = error_stats(p2_errors(dev, cond, seed=500 + i, n_positions=100, repeats=2))
+    return out
+
+
+def _cases(shortfall):
+    return [pytest.param(*c, marks=pytest.mark.xfail(reason=shortfall[c], strict=True)) if c in shortfall else c for c in CASES]
+
+
+@pytest.mark.parametrize(("dev", "cond"), _cases(MEAN_SHORTFALL))
+def test_mean_error_matches_thesis_table_3_3(p2_stats, dev, cond):
+    mean = p2_stats[dev, cond][0]
+    ref_mean = THESIS_TABLE_3_3[dev][cond][0]
+    assert abs(mean - ref_mean) <= 0.05, f"{dev} {cond}: mean {mean:.3f} vs thesis {ref_mean:.2f}"
+
+
+@pytest.mark.parametrize(("dev", "cond"), CASES)
+def test_error_spread_matches_thesis_table_3_3(p2_stats, dev, cond):
+    std = p2_stats[dev, cond][1]
+    ref_std = THESIS_TABLE_3_3[dev][cond][1]
+    assert ref_std / 1.5 <= std <= ref_std * 1.5, f"{dev} {cond}: std {std:.3f} vs thesis {ref_std:.2f}"
+
+
+def test_nlos_errors_exceed_los_and_hard_nlos_is_positive(p2_stats):
+    for dev in ("dw1000", "3db"):
+        assert p2_stats[dev, "concrete"][0] > p2_stats[dev, "los"][0] + 0.3
+        assert p2_stats[dev, "human"][0] > p2_stats[dev, "los"][0] + 0.2
+        assert p2_stats[dev, "human"][1] > p2_stats[dev, "los"][1]
+
+
+def test_same_scene_different_devices_give_different_errors():
+    """P3 Table 2 spirit: identical links, different chips, different error distributions."""
+    from scipy.stats import ks_2samp
+
+    # the same 400 independent links (one measurement each) through each chip
+    errs = {dev: p2_errors(dev, "metal", seed=900, n_positions=40, repeats=1, calibrate=False) for dev in ("dw1000", "3db", "tdsr")}
+    for a, b in (("dw1000", "3db"), ("dw1000", "tdsr"), ("3db", "tdsr")):
+        # p < 1e-3 on 400 vs 400 samples: the distributions differ, not just the draws
+        assert ks_2samp(errs[a], errs[b]).pvalue < 1e-3, (a, b)
+
+
+# ---- P3 Table 3: CIR statistics ------------------------------------------------------------
+P3_DEVICES = ("dw3000", "3db", "tdsr")
+
+
+@pytest.fixture(scope="module")
+def p3_stats():
+    from uwbml.evaluation.campaigns import p3_cir_stats
+
+    return {d: p3_cir_stats(d, seed=700 + i, n_positions=24, repeats=2) for i, d in enumerate(P3_DEVICES)}
+
+
+@pytest.mark.parametrize("stat", ["n_peaks", "first_last_ns", "med_ns", "rms_ns"])
+def test_cir_statistics_within_factor_2_of_p3_table_3(p3_stats, stat):
+    from uwbml.evaluation.reference import P3_TABLE_3
+
+    for d in P3_DEVICES:
+        sim, ref = p3_stats[d][stat], P3_TABLE_3[d][stat]
+        assert ref / 2 <= sim <= ref * 2, f"{d} {stat}: {sim:.2f} vs P3 {ref}"
+
+
+def test_cir_statistics_ordering_matches_p3(p3_stats):
+    s = p3_stats
+    # RMS delay spread: P3 orders DW3000 > 3db > TDSR; the TDSR (17 ns after the TOA) is the
+    # shortest in every delay statistic (its N_p, 3.4, ties the 3db's instead of P3's 2).  (First-to-last delay: P3 has 3db 24.4 > DW3000 11.2 ns;
+    # the simulation puts them level, ~16 ns each, so no order is asserted between them.)
+    assert s["dw3000"]["rms_ns"] > s["3db"]["rms_ns"] > s["tdsr"]["rms_ns"]
+    for stat in ("first_last_ns", "med_ns", "rms_ns"):
+        assert s["tdsr"][stat] == min(s[d][stat] for d in P3_DEVICES), stat
+    assert 14 <= s["tdsr"]["effective_length_ns"] <= 20  # P3: ~17 ns
+    assert 250 <= s["dw3000"]["effective_length_ns"] <= 300  # P3: 278 ns
+    assert 115 <= s["3db"]["effective_length_ns"] <= 135  # P3: 125 ns
+
+
+@pytest.mark.xfail(strict=True, reason="the simulated 3db shows fewer significant peaks than the DW3000 (P3: 5 vs 3)")
+def test_3db_has_the_most_significant_peaks(p3_stats):
+    assert p3_stats["3db"]["n_peaks"] > p3_stats["dw3000"]["n_peaks"]
+
+
+@pytest.mark.xfail(strict=True, reason="P3's energy is relative to the campaign's global maximum; ours is 10-30x lower")
+def test_cir_energy_within_factor_2_of_p3(p3_stats):
+    from uwbml.evaluation.reference import P3_TABLE_3
+
+    for d in P3_DEVICES:
+        assert P3_TABLE_3[d]["energy"] / 2 <= p3_stats[d]["energy"] <= P3_TABLE_3[d]["energy"] * 2
+
+
+# ---- P3 sec. 5.1 / Table 2: mixed obstacles ---------------------------------------------------
+@pytest.fixture(scope="module")
+def p3_mixed_errors():
+    from uwbml.evaluation.campaigns import p3_mixed_links
+    from uwbml.sim.config import SimulationConfig
+    from uwbml.sim.simulator import simulate_links
+
+    t = simulate_links(p3_mixed_links(40, seed=3), "dw3000", 3, repeats=2, config=SimulationConfig(store_cir=False)).table.to_pandas()
+    return t["condition"].to_numpy(), (t["measured_distance_m"] - t["true_distance_m"]).to_numpy()
+
+
+def test_obstacle_medians_follow_p3_table_2(p3_mixed_errors):
+    """DW3000 medians per obstacle (raw errors, as P3): pillar > TV/fridge > door ~ half wall.
+
+    P3's medians come from one location per obstacle, so the band is wide: 0.2 m."""
+    from uwbml.evaluation.reference import P3_TABLE_2
+
+    cond, e = p3_mixed_errors
+    med = {c: np.median(e[cond == c]) for c in np.unique(cond)}
+    p3 = P3_TABLE_2["dw3000"]
+    assert med["concrete"] > med["metal"] > max(med["wood"], med["drywall"])
+    assert abs(med["concrete"] - p3["pillar"]) < 0.2
+    assert abs(med["metal"] - 0.5 * (p3["tv_screen"] + p3["fridge"])) < 0.2
+    assert abs(med["wood"] - p3["door"]) < 0.2
+    assert abs(med["drywall"] - p3["half_wall"]) < 0.2
+    assert abs(med["los"] - p3["los"]) < 0.1
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="P3 does not publish its obstacle shares; with the Table 2 obstacles at equal shares the "
+    "DW3000 keeps 40 % of NLOS errors under 0.15 m (P3: >= 50 %); that needs >= ~55 % soft obstacles",
+)
+def test_half_of_p3_nlos_errors_under_15_cm(p3_mixed_errors):
+    cond, e = p3_mixed_errors
+    assert np.mean(np.abs(e[cond != "los"]) < 0.15) >= 0.5
