@@ -64,6 +64,7 @@ DISTANCE_RANGE_M = (1.0, 10.0)
 #: it); names a module lacks are skipped, so the same list profiles older code too
 PROFILE_TARGETS = [
     ("generate_sv", "generate_sv", ("uwbml.channel.link",)),
+    ("generate_sv", "sv_rays", ("uwbml.channel.link",)),
     ("propagate (excl. generate_sv)", "propagate", ("uwbml.sim.simulator",)),
     ("render_cir", "render_cir_window", ("uwbml.sim.cir", "uwbml.sim.simulator")),
     ("render_cir", "render_cir", ("uwbml.sim.cir", "uwbml.sim.simulator")),

@@ -95,7 +95,7 @@ def test_a_new_effect_is_one_class(dw1000):
         np.testing.assert_allclose(total, 0.01)
         assert list(truth) == ["truth_test_half_cm_m", "truth_effects"]
     finally:
-        fx._REGISTRY.pop("test_half_cm")
+        fx.unregister_effect("test_half_cm")
 
 
 def test_build_effects_errors():

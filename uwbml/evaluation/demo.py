@@ -125,7 +125,7 @@ def run_demo(out_dir: str | Path = "out/demo", *, quick: bool = False, seed: int
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    n_pos, repeats = (3, 6) if quick else (12, 20)
+    n_pos, repeats = (3, 6) if quick else (40, 6)
     distances = np.arange(1.0, 11.0)
     frames = {}
     for i, cond in enumerate(DEMO_CONDITIONS):

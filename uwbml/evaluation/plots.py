@@ -70,7 +70,7 @@ def demo_figures(frames: dict, cals: dict, mixed, fig_dir: Path) -> list[str]:
             a = np.abs(re + 1j * np.asarray(row["cir_im"])) if prof.cir_complex else np.abs(re)
             t = (np.arange(len(a)) - float(row["fp_index"])) * prof.cir_period_ns
             keep = (t > -20) & (t < 80)
-            ax.plot(t[keep], a[keep] / a.max(), color=col, lw=0.9, label=f"{c}, error {row['measured_distance_m'] - row['true_distance_m']:+.2f} m")
+            ax.plot(t[keep], a[keep] / a.max(), color=col, lw=0.9, label=f"{c}, raw error {row['measured_distance_m'] - row['true_distance_m']:+.2f} m")
         ax.axvline(0, color="k", lw=0.5, ls=":")
         ax.set_title(f"{prof.name}: |CIR| ({prof.cir_kind}, {prof.cir_period_ns:g} ns, {prof.cir_taps} taps)", fontsize=9)
         ax.legend(fontsize=7, loc="upper right")
