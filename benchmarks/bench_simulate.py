@@ -13,7 +13,9 @@ ray), pulse shaping onto the device's CIR grid (1016 taps for the DW1000),
 receiver noise, leading-edge TOA estimation of both directions of a TWR
 exchange, and the data-contract row with its CIR stored
 (:func:`uwbml.sim.simulator.simulate_links` with ``store_cir=True``).  Links are
-LOS, 1 to 10 m, one measurement per link.
+LOS, 1 to 10 m, one measurement per link.  The simulator uses as many threads
+as the process has CPUs unless ``--threads`` says otherwise (the output does
+not depend on it); ``n_threads`` in the output says which.
 
 ``reference_loop_cirs_per_s`` times the straightforward implementation of the
 same measurement (:func:`reference_measurements`): the channel rays come from
@@ -118,9 +120,12 @@ def _reference_toa(cir: np.ndarray, device, lead_taps: float) -> float:
     s0, s1 = mag[le - 1], mag[le]
     frac = 1.0
     if s1 > s0 and s0 < thr:
-        # the detector interpolates the crossing on the log amplitude (uwbml.sim.cir)
-        l0, l1 = np.log(max(s0, 1e-30)), np.log(max(s1, 1e-30))
-        frac = (np.log(thr) - l0) / (l1 - l0)
+        # as the detector (uwbml.sim.cir): on the amplitude, or on its log
+        if getattr(toa, "interpolation", "linear") == "log":
+            l0, l1 = np.log(max(s0, 1e-30)), np.log(max(s1, 1e-30))
+            frac = (np.log(thr) - l0) / (l1 - l0)
+        else:
+            frac = (thr - s0) / (s1 - s0)
     return le - 1 + min(max(frac, 0.0), 1.0) + lead_taps
 
 
@@ -247,7 +252,8 @@ def run_throughput(args) -> dict:
         "environment": cfg.channel.environment,
         "cir_taps": dev.cir_taps,
         "batch_size": args.batch_size,
-        "n_threads": kw.get("n_threads", "default"),
+        # threads the simulator used (code without a thread pool: 1)
+        "n_threads": kw.get("n_threads", getattr(simulator, "_default_threads", lambda: 1)()),
         "n_measurements": args.n,
         "n_rows": n_rows,
         "elapsed_s": round(elapsed, 3),

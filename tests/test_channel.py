@@ -118,3 +118,35 @@ def test_propagate_is_deterministic():
     b = propagate(d, np.full(40, "human"), 6.5e9, 5)
     np.testing.assert_array_equal(a.delay_s, b.delay_s)
     np.testing.assert_array_equal(a.gain, b.gain)
+
+
+def test_generate_sv_is_sv_rays_normalised():
+    """generate_sv wraps sv_rays: same rays, amplitudes normalised to unit energy."""
+    from uwbml.channel.sv import sv_rays
+
+    p = load_environment("office_los")
+    mp = generate_sv(p, 200, rng=4)
+    rays = sv_rays(p, 200, np.random.default_rng(4))
+    np.testing.assert_array_equal(mp.n_rays, rays.n_rays)
+    np.testing.assert_array_equal(mp.excess_delay_s, rays.excess_delay_s)
+    np.testing.assert_array_equal(mp.phase_rad, rays.phase_rad)
+    tot = np.add.reduceat(rays.power, mp.first)
+    np.testing.assert_allclose(mp.amplitude**2, rays.power / np.repeat(tot, mp.n_rays), rtol=R_TOL)
+
+
+@pytest.mark.parametrize("env", ["office_los", "residential_nlos", "industrial_nlos"])
+def test_sv_rays_drop_first_leaves_out_exactly_the_first_ray(env):
+    """drop_first removes each realisation's first ray and nothing else (in distribution)."""
+    from uwbml.channel.sv import sv_rays
+
+    p = load_environment(env)
+    n = 3000
+    full = sv_rays(p, n, np.random.default_rng(5))
+    dropped = sv_rays(p, n, np.random.default_rng(6), drop_first=True)
+    # ray counts are Poisson-like with sd ~ sqrt(mean) per realisation: 6 standard errors
+    se = np.sqrt(full.n_rays.var() / n + dropped.n_rays.var() / n)
+    assert abs(full.n_rays.mean() - 1 - dropped.n_rays.mean()) <= 6 * se  # exact for the TDL (CM8)
+    if p.nlos != 1:
+        # the only ray at zero excess delay was the first cluster's first ray
+        assert np.all(dropped.excess_delay_s > 0)
+        assert np.count_nonzero(full.excess_delay_s == 0) == n

@@ -141,3 +141,81 @@ def test_dw1000_power_formulas_return_the_simulated_powers():
     assert set(dict(df["diag"].iloc[0])) >= {"FP_AMPL1", "FP_AMPL2", "FP_AMPL3", "CIR_PWR", "RXPACC", "STD_NOISE", "FP_INDEX"}
     # the UM rule of thumb: RX - FP power < 6 dB in LOS
     assert np.median(df["rx_power_dbm"] - df["fp_power_dbm"]) < 6.0
+
+
+@pytest.mark.parametrize("dev_id", DEVICES)
+def test_render_cir_window_is_the_nonzero_tail_of_render_cir(dev_id):
+    """render_cir_window skips only taps that are exactly zero for every link."""
+    from uwbml.channel.link import propagate
+    from uwbml.sim.cir import ray_floor_gain, render_cir, render_cir_window
+
+    dev = get_device(dev_id)
+    n = 40
+    d = np.linspace(1.0, 10.0, n)
+    ch = propagate(d, np.full(n, "human"), dev.centre_freq_hz, 3, ray_floor_gain=ray_floor_gain(dev))
+    f0 = np.random.default_rng(0).uniform(*dev.toa.first_path_index, n)
+    full = render_cir(ch, dev, f0)
+    first, win = render_cir_window(ch, dev, f0)
+    assert 0 < first < dev.cir_taps and win.shape == (n, dev.cir_taps - first)
+    assert not np.any(full[:, :first])
+    np.testing.assert_array_equal(full[:, first:], win)
+
+
+def test_detection_from_a_precomputed_statistic_is_the_same():
+    dev = get_device("dw1000")
+    ch = _two_ray_channel(50, dev, 30.0, 25.0, 3.0)
+    f0 = np.full(50, 745.3)
+    from uwbml.sim.cir import add_noise, detection_statistic
+
+    samples = add_noise(_clean_samples(ch, dev, f0, dev.cir_taps), np.sqrt(noise_power_mw(dev) / 2), np.random.default_rng(1))
+    a = detect_first_path(samples, dev)
+    b = detect_first_path(None, dev, statistic=detection_statistic(dev.cir_kind, samples))
+    np.testing.assert_array_equal(a.toa_index, b.toa_index)
+    np.testing.assert_array_equal(a.noise_level, b.noise_level)
+
+
+def test_noisy_planes_add_white_noise_of_the_requested_level():
+    """Planar noisy CIR: the clean window plus N(0, sd^2) per real dimension, reproducibly."""
+    from uwbml.sim.cir import noisy_planes
+
+    rng = np.random.default_rng(2)
+    clean = (rng.standard_normal((300, 40)) + 1j * rng.standard_normal((300, 40))).astype(np.complex64)
+    re, im = noisy_planes(clean, 200, 240, 0.5, np.random.default_rng(3))
+    re2, im2 = noisy_planes(clean, 200, 240, 0.5, np.random.default_rng(3))
+    np.testing.assert_array_equal(re, re2)
+    noise = np.concatenate([re[:, :200].ravel(), im[:, :200].ravel(), (re[:, 200:] - clean.real).ravel(), (im[:, 200:] - clean.imag).ravel()])
+    # 144000 draws: SE of the mean 0.5/380 = 1.3e-3, relative SE of the std 1/sqrt(2 * 144000) = 0.2 %
+    assert abs(noise.mean()) < 6 * 0.5 / np.sqrt(noise.size)
+    np.testing.assert_allclose(noise.std(), 0.5, rtol=0.012)
+
+
+def test_gaussian_fill_is_seeded_by_the_generator_and_checks_its_input():
+    from uwbml.rng import gaussian_fill
+
+    a = gaussian_fill(np.empty(1000, dtype=np.float32), 2.0, np.random.default_rng(7))
+    b = gaussian_fill(np.empty(1000, dtype=np.float32), 2.0, np.random.default_rng(7))
+    c = gaussian_fill(np.empty(1000, dtype=np.float32), 2.0, np.random.default_rng(8))
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    with pytest.raises(TypeError, match="C-contiguous float32/float64"):
+        gaussian_fill(np.empty((10, 10), dtype=np.float32)[:, ::2], 1.0, np.random.default_rng(0))
+    with pytest.raises(TypeError, match="float32/float64"):
+        gaussian_fill(np.empty(10, dtype=np.int64), 1.0, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="std must be >= 0"):
+        gaussian_fill(np.empty(10, dtype=np.float32), -1.0, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("dev_id", DEVICES)
+def test_simulate_links_output_does_not_depend_on_the_thread_count(dev_id):
+    """Blocks have their own random streams: 1 or 3 threads give the same table."""
+    from uwbml.sim.config import SimulationConfig
+    from uwbml.sim.links import LinkBatch
+    from uwbml.sim.simulator import BLOCK_ROWS, simulate_links
+
+    n = BLOCK_ROWS + 37  # two blocks, the second partial
+    d = np.linspace(1.0, 30.0, n)
+    links = LinkBatch.from_positions(np.tile([0, 0, 1.0], (n, 1)), np.c_[d, np.zeros(n), np.ones(n)], condition="concrete")
+    cfg = SimulationConfig(store_cir=True, devices=(dev_id,))
+    one = simulate_links(links, dev_id, 11, config=cfg, n_threads=1)
+    three = simulate_links(links, dev_id, 11, config=cfg, n_threads=3)
+    assert one.table.equals(three.table) and one.skipped == three.skipped

@@ -37,7 +37,8 @@ def p2_stats():
 
 
 def _cases(shortfall):
-    return [pytest.param(*c, marks=pytest.mark.xfail(reason=shortfall[c], strict=True)) if c in shortfall else c for c in CASES]
+    # not strict: the DW1000 drywall mean sits 2 mm outside the band, so another seed can pass it
+    return [pytest.param(*c, marks=pytest.mark.xfail(reason=shortfall[c], strict=False)) if c in shortfall else c for c in CASES]
 
 
 @pytest.mark.parametrize(("dev", "cond"), _cases(MEAN_SHORTFALL))

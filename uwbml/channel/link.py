@@ -24,7 +24,7 @@ from ..rng import RNGLike, as_generator
 from .ground import ground_reflection
 from .obstacles import Material, load_materials
 from .pathloss import SPEED_OF_LIGHT_M_S, free_space_path_loss_db, multipath_to_direct_ratio_db
-from .sv import generate_sv, load_environment
+from .sv import load_environment, sv_rays
 
 __all__ = [
     "GroundConfig",
@@ -35,6 +35,7 @@ __all__ = [
     "RAY_GROUND",
     "RAY_DIFFRACTED",
     "propagate",
+    "check_distances",
 ]
 
 RAY_DIRECT, RAY_DIFFUSE, RAY_GROUND, RAY_DIFFRACTED = 0, 1, 2, 3
@@ -113,6 +114,15 @@ class LinkChannel:
         return np.bincount(self.row, weights=np.abs(self.gain) ** 2, minlength=self.n)
 
 
+def check_distances(distance_m: np.ndarray) -> None:
+    """Raise ``ValueError`` naming the first row whose distance is not finite and > 0."""
+    d = np.asarray(distance_m, dtype=float)
+    bad = ~np.isfinite(d) | (d <= 0)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"distance_m must be finite and > 0; row {i} is {d[i]}")
+
+
 def propagate(
     distance_m,
     condition,
@@ -155,11 +165,10 @@ def propagate(
     cond = np.asarray(condition).astype(str)
     if cond.shape != (n,):
         raise ValueError(f"condition must have shape ({n},), got {cond.shape}")
-    if np.any(~np.isfinite(d)) or np.any(d <= 0):
-        bad = int(np.flatnonzero(~np.isfinite(d) | (d <= 0))[0])
-        raise ValueError(f"distance_m must be finite and > 0; row {bad} is {d[bad]}")
+    check_distances(d)
     mats = materials or load_materials(cfg.materials_file)
-    unknown = sorted(set(np.unique(cond)) - set(mats))
+    groups = np.unique(cond)
+    unknown = sorted(set(groups) - set(mats))
     if unknown:
         raise ConfigError(f"unknown condition(s) {unknown}; known materials: {', '.join(sorted(mats))}")
     env, sv = _environment(cfg.environment)
@@ -169,26 +178,28 @@ def propagate(
     shadow_db = rng.normal(0.0, env.get("shadowing_db", 0.0), size=n)
     dp_pow = 10.0 ** (-(free_space_path_loss_db(d, centre_freq_hz) + shadow_db) / 10.0)
 
-    # diffuse multipath (drop the S-V's first ray: the direct path takes its place)
+    # diffuse multipath (without the S-V's first ray: the direct path takes its place)
     k0 = env["k0_db"] if cfg.k0_db is None else cfg.k0_db
     ratio = 10.0 ** (multipath_to_direct_ratio_db(d, k0, sv.n_pl or 2.0) / 10.0)
     min_rel = None
     if ray_floor_gain is not None:
         min_rel = np.broadcast_to(np.asarray(ray_floor_gain, dtype=float), (n,)) / (dp_pow * ratio)
-    mp = generate_sv(
+    # the diffuse rays of link i are contiguous, in link order, so per-link values reach
+    # them by np.repeat(., counts) (no gathers)
+    rays = sv_rays(
         sv,
         n,
         rng,
         dynamic_range_db=cfg.dynamic_range_db,
         max_excess_delay_ns=cfg.max_excess_delay_ns,
         min_relative_power=min_rel,
+        drop_first=True,
     )
-    keep = np.ones(len(mp.row), dtype=bool)
-    keep[mp.first] = False
-    m_row = mp.row[keep]
-    m_tau = mp.excess_delay_s[keep]
-    m_pow = mp.amplitude[keep] ** 2
-    m_ph = mp.phase_rad[keep]
+    counts = rays.n_rays
+    m_row = np.repeat(np.arange(n), counts)
+    m_tau = rays.excess_delay_s
+    m_pow = rays.power
+    m_ph = rays.phase_rad
     # The S-V power-delay profile does not depend on distance, but a ray delayed by tau
     # travelled c*tau further than the direct path and so spread more: relative to the
     # distance at which the PDP is representative (pdp_reference_distance_m), a ray at
@@ -197,19 +208,20 @@ def propagate(
     # which no room allows.
     d_ref = float(env.get("pdp_reference_distance_m", 5.0))
     ctau = m_tau * SPEED_OF_LIGHT_M_S
-    dm = d[m_row]
-    m_pow = m_pow * (dm / (dm + ctau) * (d_ref + ctau) / d_ref) ** 2
+    dm = np.repeat(d, counts)
+    m_pow *= np.square(dm / (dm + ctau) * (d_ref + ctau) / d_ref)
     tot = np.bincount(m_row, weights=m_pow, minlength=n)
     scale = np.divide(dp_pow * ratio, tot, out=np.zeros(n), where=tot > 0)
-    m_pow = m_pow * scale[m_row]
+    m_pow *= np.repeat(scale, counts)
 
-    # obstacles, per material (a handful of groups, never a loop over links)
+    # obstacles, per material (a handful of groups, never a loop over links); a per-link
+    # value that is 0 dB / 0 s outside the group leaves the other links' rays unchanged
     dp_delay = np.zeros(n)
     dp_att = np.zeros(n)
     present = np.ones(n, dtype=bool)
     thick = None if thickness_m is None else np.asarray(thickness_m, dtype=float)
     extra_rows, extra_tau, extra_pow = [], [], []
-    for name in np.unique(cond):
+    for name in groups:
         mat = mats[name]
         idx = np.flatnonzero(cond == name)
         k = len(idx)
@@ -223,21 +235,20 @@ def propagate(
         dp_att[idx] = att
         if mat.blocks_direct:
             present[idx] = False
-        in_grp = np.zeros(n, dtype=bool)
-        in_grp[idx] = True
-        sel = in_grp[m_row]
         if mat.multipath_delayed:
             ex_full = np.zeros(n)
             ex_full[idx] = ex
             at_full = np.zeros(n)
             at_full[idx] = mat.multipath_attenuation_db.draw(rng, k, positive=True) * s
-            m_tau = np.where(sel, m_tau + ex_full[m_row], m_tau)
-            m_pow = np.where(sel, m_pow * 10.0 ** (-at_full[m_row] / 10.0), m_pow)
+            m_tau += np.repeat(ex_full, counts)
+            m_pow *= np.repeat(10.0 ** (-at_full / 10.0), counts)
         if mat.early_block_ns > 0:
             ea = np.zeros(n)
             ea[idx] = mat.early_attenuation_db.draw(rng, k, positive=True)
-            early = sel & (m_tau < mat.early_block_ns * 1e-9)
-            m_pow = np.where(early, m_pow * 10.0 ** (-ea[m_row] / 10.0), m_pow)
+            in_grp = np.zeros(n, dtype=bool)
+            in_grp[idx] = True
+            early = np.flatnonzero(np.repeat(in_grp, counts) & (m_tau < mat.early_block_ns * 1e-9))
+            m_pow[early] *= 10.0 ** (-ea[m_row[early]] / 10.0)
         if mat.diffraction is not None:
             dfr = mat.diffraction
             for _ in range(dfr.n_paths):
@@ -247,13 +258,13 @@ def propagate(
 
     dp_gain = np.sqrt(dp_pow * 10.0 ** (-dp_att / 10.0)) * present
     rows = [np.arange(n), m_row]
-    taus = [tof + dp_delay, tof[m_row] + m_tau]
-    gains = [dp_gain.astype(complex), np.sqrt(m_pow) * np.exp(1j * m_ph)]
+    taus = [tof + dp_delay, np.repeat(tof, counts) + m_tau]
+    gains = [dp_gain.astype(complex), _phasor(np.sqrt(m_pow), m_ph)]
     kinds = [np.full(n, RAY_DIRECT, np.int8), np.full(len(m_row), RAY_DIFFUSE, np.int8)]
     for r, t, p in zip(extra_rows, extra_tau, extra_pow, strict=True):
         rows.append(r)
         taus.append(tof[r] + t)
-        gains.append(np.sqrt(p) * np.exp(1j * rng.uniform(0, 2 * np.pi, len(r))))
+        gains.append(_phasor(np.sqrt(p), rng.uniform(0, 2 * np.pi, len(r))))
         kinds.append(np.full(len(r), RAY_DIFFRACTED, np.int8))
     if cfg.ground.enabled and horizontal_distance_m is not None and height_a_m is not None and height_b_m is not None:
         gd, gg, _ = ground_reflection(
@@ -276,3 +287,17 @@ def propagate(
         direct_attenuation_db=np.where(present, dp_att, np.inf),
         direct_present=present,
     )
+
+
+def _phasor(amplitude: np.ndarray, phase_rad: np.ndarray) -> np.ndarray:
+    """``amplitude * exp(1j * phase_rad)`` as complex128.
+
+    Sine and cosine are evaluated in single precision (phase error < 1e-6 rad,
+    far below what a CIR resolves): a complex128 ``exp`` costs ~25x more and
+    was the largest cost of building a channel.
+    """
+    ph = np.asarray(phase_rad, dtype=np.float32)
+    out = np.empty(len(ph), dtype=np.complex128)
+    out.real = amplitude * np.cos(ph)
+    out.imag = amplitude * np.sin(ph)
+    return out

@@ -22,17 +22,19 @@ The model, per realisation (report sec. III):
   first ray (sfading 1) or each cluster's first ray (sfading 2);
 * unit total energy (path loss is applied separately).
 
-Vectorisation: realisations x clusters x rays are generated on padded arrays
-with a validity mask, then compacted so that only rays above a dynamic-range
-floor are kept.  Rays more than ``dynamic_range_db`` below the strongest ray of
-their realisation are dropped: at the SNRs of the modelled chips they are far
-below the noise (documented approximation; it removes ~80 % of the rays).
+Vectorisation: clusters are drawn on padded ``(realisations, max_clusters)``
+arrays; rays are ragged, one contiguous segment per cluster (no padding), only
+as far as a dynamic-range floor, and per-cluster values reach their rays by
+``np.repeat``.  Rays more than ``dynamic_range_db`` below the strongest ray of
+their realisation are not generated: at the SNRs of the modelled chips they are
+far below the noise (documented approximation; it removes ~80 % of the rays).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 import yaml
@@ -40,9 +42,9 @@ from pydantic import BaseModel, ConfigDict
 
 from ..errors import ConfigError
 from ..paths import config_dir
-from ..rng import RNGLike, as_generator
+from ..rng import RNGLike, as_generator, gaussian_fill
 
-__all__ = ["SVParams", "Multipath", "load_environment", "list_environments", "generate_sv"]
+__all__ = ["SVParams", "Multipath", "SVRays", "load_environment", "list_environments", "generate_sv", "sv_rays"]
 
 
 class SVParams(BaseModel):
@@ -164,6 +166,15 @@ class Multipath:
         return np.bincount(self.row, weights=self.amplitude**2, minlength=self.n)
 
 
+class SVRays(NamedTuple):
+    """Rays of a batch of S-V realisations, realisation after realisation (see :func:`sv_rays`)."""
+
+    n_rays: np.ndarray  # (n,) int64
+    excess_delay_s: np.ndarray  # (n_rays_total,)
+    power: np.ndarray  # (n_rays_total,), not normalised
+    phase_rad: np.ndarray  # (n_rays_total,)
+
+
 def generate_sv(
     params: SVParams,
     n: int,
@@ -210,6 +221,56 @@ def generate_sv(
     Multipath
     """
     rng = as_generator(rng)
+    rays = sv_rays(
+        params,
+        n,
+        rng,
+        max_clusters=max_clusters,
+        ray_window_gamma=ray_window_gamma,
+        dynamic_range_db=dynamic_range_db,
+        max_excess_delay_ns=max_excess_delay_ns,
+        min_relative_power=min_relative_power,
+    )
+    offsets = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(rays.n_rays, out=offsets[1:])
+    tot = np.add.reduceat(rays.power, offsets[:-1])  # every realisation has >= 1 ray
+    return Multipath(
+        n=n,
+        row=np.repeat(np.arange(n, dtype=np.int64), rays.n_rays),
+        offsets=offsets,
+        excess_delay_s=rays.excess_delay_s,
+        amplitude=np.sqrt(rays.power / np.repeat(tot, rays.n_rays)),
+        phase_rad=rays.phase_rad,
+    )
+
+
+def sv_rays(
+    params: SVParams,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    max_clusters: int = 8,
+    ray_window_gamma: float = 7.0,
+    dynamic_range_db: float = 35.0,
+    max_excess_delay_ns: float = 300.0,
+    min_relative_power=None,
+    drop_first: bool = False,
+) -> SVRays:
+    """The rays behind :func:`generate_sv`, with powers not yet normalised.
+
+    Same parameters as :func:`generate_sv`, plus ``drop_first``: leave out
+    every realisation's first ray (the first ray of its first cluster), for
+    callers that put a deterministic direct path in its place and scale the
+    diffuse energy themselves (:func:`uwbml.channel.link.propagate`); it is
+    then never drawn.  A realisation may then have no rays.
+
+    Returns
+    -------
+    SVRays
+        ``n_rays`` per realisation and, ray after ray, the excess delay (s),
+        the power (Nakagami fading times the model's mean ray power; any
+        common scale) and the scattering phase (rad, uniform).
+    """
     if n <= 0:
         raise ValueError(f"n must be positive, got {n}")
     p = params
@@ -249,50 +310,77 @@ def generate_sv(
     count = np.where(use, np.ceil(mu + 4.0 * np.sqrt(mu) + 2.0), 0).astype(np.int64)
     if p.lambda_mode == 2:
         count = np.where(use, np.floor(span * TDL_RATE_PER_NS) + 1, 0).astype(np.int64)
+    # a segment is one cluster that gets rays; segments are in (realisation, cluster) order
+    # and every realisation's first segment is its cluster 0 (always used)
     seg = np.flatnonzero(count.ravel())  # segment id = realisation * L + cluster
+    first_cluster = seg % L == 0
     seg_count = count.ravel()[seg]
-    total = int(seg_count.sum())
-    seg_start = np.concatenate([[0], np.cumsum(seg_count)[:-1]])
-    seg_of = np.repeat(np.arange(len(seg)), seg_count)
-    pos = np.arange(total) - seg_start[seg_of]  # ray index within its cluster
-    if p.lambda_mode == 2:
-        tau = pos / TDL_RATE_PER_NS
-    else:
-        e = rng.standard_exponential(total)
-        if p.lambda_mode == 1:
-            e = e / np.where(rng.random(total) < p.beta, p.lambda_1, p.lambda_2)
-        else:
-            e = e / p.lambda_
-        e[seg_start] = 0.0  # first ray at the cluster arrival
-        cs = np.cumsum(e)
-        tau = cs - cs[seg_start][seg_of]
-    flat = seg[seg_of]
-    inside = tau <= span.ravel()[flat]
-    flat, tau = flat[inside], tau[inside]
-    row = flat // L
-    T_k, g_k, om_k = T.ravel()[flat], gamma_l.ravel()[flat], omega.ravel()[flat]
-    l_idx = flat % L
+    seg_start = _starts(seg_count)
+    tau = _ray_delays_ns(p, rng, seg_start, seg_count)
+    # delays grow within a segment, so the rays inside its span are a prefix of it
+    # (never empty: the first ray sits at 0 and spans are >= 0)
+    inside = tau <= np.repeat(span.ravel()[seg], seg_count)
+    if drop_first:
+        inside[seg_start[first_cluster]] = False
+    kept = np.add.reduceat(inside, seg_start, dtype=np.int64)
+    tau = tau[inside]
+    first_ray = _starts(kept)  # index of each kept cluster's first ray
+
+    # per-cluster quantities expanded to rays by repetition (segments are contiguous)
+    T_k = np.repeat(T.ravel()[seg], kept)
+    g_k = np.repeat(gamma_l.ravel()[seg], kept)
+    om_k = np.repeat(omega.ravel()[seg], kept)
     mean_pow = om_k / g_k * np.exp(-tau / g_k)
     if rising:
         # rising first cluster (reference model, nlos 2), with gamma := gamma_1
         g1, gr, chi = p.gamma_1, p.gamma_rise, p.chi
         first = om_k * (1 - chi * np.exp(-tau / gr)) * np.exp(-tau / g1) * (g1 + gr) / g1 / (g1 + gr * (1 - chi))
+        l_idx = np.repeat(seg % L, kept)
         mean_pow = np.where(l_idx == 0, first, mean_pow)
-    m = rng.lognormal(p.m0, p.sigma_m0, size=len(tau))
+    # m ~ LogNormal(m0, sigma_m0) as exp(m0 + sigma_m0 z) in single precision (a shape
+    # parameter): torch's float32 normals are ~5x cheaper than numpy's lognormal
+    z = gaussian_fill(np.empty(len(tau), dtype=np.float32), 1.0, rng)
+    m = np.exp(np.float32(p.m0) + np.float32(p.sigma_m0) * z)
     if p.m0_sp is not None and p.sfading_mode in (1, 2):
-        first_of_cluster = (tau == 0.0) & ((l_idx == 0) | (p.sfading_mode == 2))
-        m = np.where(first_of_cluster, p.m0_sp, m)
-    m = np.maximum(m, 0.5)
-    power = rng.standard_gamma(m) * mean_pow / m
-    tot = np.bincount(row, weights=power, minlength=n)
-    amp = np.sqrt(power / tot[row])
-    phase = rng.uniform(0.0, 2 * np.pi, size=len(amp))
-    offsets = np.concatenate([[0], np.cumsum(np.bincount(row, minlength=n))]).astype(np.int64)
-    return Multipath(
-        n=n,
-        row=row.astype(np.int64),
-        offsets=offsets,
+        # m0_sp for the first ray (sfading 1) or every cluster's first ray (sfading 2);
+        # a dropped first ray is not there to get it
+        sp = first_cluster if p.sfading_mode == 1 else np.ones(len(seg), dtype=bool)
+        if drop_first:
+            sp = sp & ~first_cluster
+        m[first_ray[sp]] = p.m0_sp
+    np.maximum(m, 0.5, out=m)
+    power = rng.standard_gamma(m)
+    power *= mean_pow
+    power /= m
+    return SVRays(
+        n_rays=np.bincount(seg // L, weights=kept, minlength=n).astype(np.int64),
         excess_delay_s=(T_k + tau) * 1e-9,
-        amplitude=amp,
-        phase_rad=phase,
+        power=power,
+        phase_rad=rng.uniform(0.0, 2 * np.pi, size=len(tau)),
     )
+
+
+def _starts(counts: np.ndarray) -> np.ndarray:
+    """Start index of each of the consecutive segments of length ``counts``."""
+    starts = np.zeros(len(counts), dtype=np.int64)
+    np.cumsum(counts[:-1], out=starts[1:])
+    return starts
+
+
+def _ray_delays_ns(p: SVParams, rng: np.random.Generator, seg_start: np.ndarray, seg_count: np.ndarray) -> np.ndarray:
+    """Ray delays (ns) after their cluster's arrival, ``seg_count[i]`` rays per segment.
+
+    The first ray of every segment is at 0; the gaps follow the environment's
+    arrival model (single or mixed Poisson, or the tapped delay line).
+    """
+    total = int(seg_count.sum())
+    if p.lambda_mode == 2:
+        return (np.arange(total) - np.repeat(seg_start, seg_count)) / TDL_RATE_PER_NS
+    e = rng.standard_exponential(total)
+    if p.lambda_mode == 1:
+        e /= np.where(rng.random(total) < p.beta, p.lambda_1, p.lambda_2)
+    else:
+        e /= p.lambda_
+    e[seg_start] = 0.0  # first ray at the cluster arrival
+    cs = np.cumsum(e)
+    return cs - np.repeat(cs[seg_start], seg_count)

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..channel.link import LinkChannel
 from ..devices.profile import DeviceProfile
-from ..rng import RNGLike, as_generator
+from ..rng import RNGLike, as_generator, gaussian_fill
 
 __all__ = [
     "CirBatch",
@@ -42,6 +42,8 @@ __all__ = [
     "ray_floor_gain",
     "detect_in_window",
     "simulate_direction",
+    "render_cir_window",
+    "noisy_planes",
 ]
 
 
@@ -94,46 +96,97 @@ def render_cir(
     -------
     ndarray of shape (n, n_taps)
         complex128 (baseband) or float64 (RF).
+
+    See Also
+    --------
+    render_cir_window : the same CIR without the leading all-zero taps.
+    """
+    taps_n = int(n_taps or device.cir_taps)
+    first, win = render_cir_window(
+        channel, device, first_path_index, n_taps=taps_n, freq_offset_hz=freq_offset_hz, kind=kind
+    )
+    out = np.zeros((channel.n, taps_n), dtype=np.complex128 if np.iscomplexobj(win) else np.float64)
+    out[:, first:] = win
+    return out
+
+
+def render_cir_window(
+    channel: LinkChannel,
+    device: DeviceProfile,
+    first_path_index: np.ndarray,
+    *,
+    n_taps: int | None = None,
+    freq_offset_hz: float = 0.0,
+    kind: str | None = None,
+) -> tuple[int, np.ndarray]:
+    """Noiseless CIR of every link on the taps that can hold signal.
+
+    Every ray arrives at or after the earliest one of the batch, so the
+    buffer taps before ``first_tap`` (the earliest pulse's first tap) are
+    exactly zero for every link and are neither stored nor summed.  With the
+    DW1000's first path at tap ~745 of 1016 this skips ~70 % of the buffer.
+
+    Parameters are those of :func:`render_cir`.
+
+    Returns
+    -------
+    first_tap : int
+        Buffer index of the window's first column (``n_taps`` when no ray
+        is seen).
+    window : ndarray of shape (n, n_taps - first_tap)
+        complex64 (baseband) or float32 (RF); ``render_cir(...)[:, first_tap:]``.
     """
     n = channel.n
     taps_n = int(n_taps or device.cir_taps)
     kind = kind or ("rf_real" if device.cir_kind == "rf_real" else "complex_baseband")
+    dtype = np.float32 if kind == "rf_real" else np.complex64
     T = device.cir_period_s
     W = _half_width_taps(device)
     fc = device.centre_freq_hz + freq_offset_hz
     row = channel.row
     x = first_path_index[row] + (channel.delay_s - channel.tof_s[row]) / T
-    # padded-buffer indices base+1 .. base+2W must stay inside the padded row
-    ok = (x >= -1.0) & (x < taps_n) & (channel.gain != 0)
-    row, x = row[ok], x[ok]
-    g = channel.gain[ok] * np.sqrt(tx_power_mw(device))
-    # rays more than RAY_FLOOR_DB under the per-sample noise are not rendered
-    strong = np.abs(g) ** 2 >= noise_power_mw(device) * 10.0 ** (-RAY_FLOOR_DB / 10.0)
-    row, x, g = row[strong], x[strong], g[strong]
-    delay = channel.delay_s[ok][strong]
+    g = channel.gain * np.sqrt(tx_power_mw(device))
+    # rendered: rays whose padded-buffer indices base+1 .. base+2W stay inside the padded
+    # row, and not more than RAY_FLOOR_DB under the per-sample noise (nor zero rays).  The
+    # others stay in the arrays with a zero amplitude (cheaper than compacting them out).
+    floor = noise_power_mw(device) * 10.0 ** (-RAY_FLOOR_DB / 10.0)
+    seen = (x >= -1.0) & (x < taps_n) & (g.real**2 + g.imag**2 >= floor)
+    if not seen.any():
+        return taps_n, np.zeros((n, 0), dtype=dtype)
+    x_min = float(np.min(x, where=seen, initial=np.inf))
+    if not seen.all():
+        x = np.where(seen, x, x_min)
+        g = np.where(seen, g, 0.0)
     # pulse values from a table over the fractional position (1/256 tap, < 0.02 % error)
     base = np.floor(x)
-    qf = ((x - base) * _TABLE_STEPS).astype(np.int32)
-    table = _pulse_table(device, W)  # (steps, 2W) envelope at taps base-W+1 .. base+W
-    env = table[qf]
-    # buffer padded by W on both sides so every contribution lands in range
-    pad_n = taps_n + 2 * W
-    first = (row * pad_n + base.astype(np.int64) + 1)[:, None] + np.arange(2 * W)[None, :]
-    flat = first.ravel()
-    size = n * pad_n
+    qf = ((x - base) * _TABLE_STEPS).astype(np.intp)
+    first = max(0, int(np.floor(x_min)) - W + 1)
+    width = taps_n - first
+    # row buffer padded by W on both sides so every contribution lands in range: tap
+    # base-W+1+j goes to padded column base+1+j-first.  Arrays are (2W, rays): the
+    # long axis last keeps numpy's inner loops long.
+    pad_n = width + 2 * W
+    at = row * pad_n + (base.astype(np.intp) + 1 - first)  # flat padded index of tap j = 0
+    env = np.take(np.ascontiguousarray(_pulse_table(device, W).T), qf, axis=1)  # (2W, rays) at taps base-W+1+j
     if kind == "rf_real":
-        dt = table_dt(device, W)[qf]  # time offsets (s) of the same taps
-        ph = np.angle(g).astype(np.float32)
-        vals = np.abs(g).astype(np.float32)[:, None] * env * np.cos(np.float32(2 * np.pi * fc) * dt + ph[:, None])
-        out = np.bincount(flat, weights=vals.ravel(), minlength=size).reshape(n, pad_n)
-        return out[:, W : W + taps_n]
-    a = (g * np.exp(-2j * np.pi * fc * delay)).astype(np.complex64)
-    vr = (a.real[:, None] * env).ravel()
-    vi = (a.imag[:, None] * env).ravel()
-    out = np.empty((n, taps_n), dtype=np.complex128)
-    out.real = np.bincount(flat, weights=vr, minlength=size).reshape(n, pad_n)[:, W : W + taps_n]
-    out.imag = np.bincount(flat, weights=vi, minlength=size).reshape(n, pad_n)[:, W : W + taps_n]
-    return out
+        dt = np.take(np.ascontiguousarray(table_dt(device, W).T), qf, axis=1)  # time offsets (s) of the same taps
+        vals = env * np.cos(np.float32(2 * np.pi * fc) * dt + np.angle(g).astype(np.float32))
+        vals *= np.abs(g).astype(np.float32)
+    else:
+        # carrier rotation exp(-j 2 pi fc tau): its phase is reduced to one cycle in float64
+        # first, so single-precision sin/cos lose < 1e-6 rad (a complex128 exp costs ~20x more)
+        cycles = fc * channel.delay_s
+        cycles -= np.floor(cycles)
+        theta = (2 * np.pi * cycles).astype(np.float32)
+        a = np.empty(len(theta), dtype=np.complex64)
+        a.real = np.cos(theta)
+        a.imag = -np.sin(theta)
+        a *= g.astype(np.complex64)
+        vals = env * a
+    buf = np.zeros(n * pad_n, dtype=dtype)
+    for j in range(2 * W):  # tap j of every ray: the same indices into a shifted view
+        np.add.at(buf[j:], at, vals[j])
+    return first, buf.reshape(n, pad_n)[:, W : W + width]
 
 
 _TABLE_STEPS = 256
@@ -159,19 +212,61 @@ def table_dt(device: DeviceProfile, W: int) -> np.ndarray:
     return _tables(device, W)[1]
 
 
-def add_noise(cir: np.ndarray, noise_std: float, rng: np.random.Generator) -> np.ndarray:
-    """White Gaussian noise; ``noise_std`` is per real dimension.  Returns complex64 / float32."""
-    if np.iscomplexobj(cir):
-        out = np.empty(cir.shape, dtype=np.complex64)
-        nz = out.view(np.float32)  # interleaved re, im
-        rng.standard_normal(nz.shape, dtype=np.float32, out=nz)
-        nz *= np.float32(noise_std)
-        out += cir
-        return out
-    out = rng.standard_normal(cir.shape, dtype=np.float32)
-    out *= np.float32(noise_std)
-    out += cir
+def add_noise(cir: np.ndarray, noise_std: float, rng: np.random.Generator, *, first_tap: int = 0) -> np.ndarray:
+    """White Gaussian noise; ``noise_std`` is per real dimension.  Returns complex64 / float32.
+
+    Parameters
+    ----------
+    cir : ndarray
+        Noiseless samples; with ``first_tap`` the window of shape
+        ``(n, n_taps - first_tap)`` of a buffer whose earlier taps are zero
+        (as :func:`render_cir_window` returns it).
+    noise_std : float
+    rng : Generator
+    first_tap : int
+        Buffer index of ``cir``'s first column; the result has
+        ``first_tap + cir.shape[-1]`` columns.
+    """
+    shape = cir.shape if first_tap == 0 else (cir.shape[0], first_tap + cir.shape[1])
+    out = np.empty(shape, dtype=np.complex64 if np.iscomplexobj(cir) else np.float32)
+    gaussian_fill(out.view(np.float32), noise_std, rng)  # complex: interleaved re, im
+    out[..., first_tap:] += cir
     return out
+
+
+def noisy_planes(
+    clean: np.ndarray,
+    first_tap: int,
+    n_taps: int,
+    noise_std: float,
+    rng: np.random.Generator,
+    *,
+    out: list[np.ndarray] | None = None,
+) -> list[np.ndarray]:
+    """Noisy CIR as float32 planes: ``[real, imag]`` of a complex CIR, ``[waveform]`` of a real one.
+
+    The same samples as :func:`add_noise`, stored planar (the layout of the
+    data contract's ``cir_re`` / ``cir_im``), so that no interleaved copy is
+    made.
+
+    Parameters
+    ----------
+    clean : ndarray of shape (n, n_taps - first_tap)
+        Noiseless window (:func:`render_cir_window`), complex64 or float32.
+    first_tap, n_taps : int
+        Buffer index of ``clean``'s first column, buffer length.
+    noise_std : float
+        Noise standard deviation per real dimension.
+    rng : Generator
+    out : list of ndarray of shape (n, n_taps), optional
+        C-contiguous float32 planes to fill (e.g. rows of the output table).
+    """
+    parts = [clean.real, clean.imag] if np.iscomplexobj(clean) else [clean]
+    planes = out if out is not None else [np.empty((clean.shape[0], n_taps), dtype=np.float32) for _ in parts]
+    for plane, part in zip(planes, parts, strict=True):
+        gaussian_fill(plane, noise_std, rng)
+        plane[:, first_tap:] += part
+    return planes
 
 
 def detection_statistic(cir_kind: str, samples) -> np.ndarray:
@@ -200,14 +295,13 @@ class Detection:
     detected: np.ndarray  # bool
 
 
-def _noise_stats(cir_kind: str, stat: np.ndarray, samples: np.ndarray, window: int):
+def _noise_stats(cir_kind: str, stat: np.ndarray, window: int):
     w = slice(0, window)
     if cir_kind == "complex_baseband":
-        s = samples[:, w]
-        std = np.sqrt(0.5 * np.mean(s.real**2 + s.imag**2, axis=1))
+        std = np.sqrt(0.5 * np.mean(np.square(stat[:, w]), axis=1))  # stat = |samples|
         return np.zeros_like(std), std
     if cir_kind == "rf_real":
-        std = np.sqrt(np.mean(samples[:, w] ** 2, axis=1))
+        std = np.sqrt(np.mean(np.square(stat[:, w]), axis=1))  # stat = |samples|
         return np.zeros_like(std), std
     e = stat[:, w]
     return e.mean(axis=1), e.std(axis=1)
@@ -219,6 +313,7 @@ def detect_first_path(
     *,
     noise: tuple[np.ndarray, np.ndarray] | None = None,
     lead_taps: float | None = None,
+    statistic: np.ndarray | None = None,
 ) -> Detection:
     """Leading-edge (first-path) detection on a batch of CIRs.
 
@@ -232,24 +327,30 @@ def detect_first_path(
         estimated from the first ``toa.noise_window`` samples, as the chip does).
     lead_taps : float, optional
         Crossing lead to remove (default: :func:`crossing_lead_taps`).
+    statistic : ndarray of shape (n, taps), optional
+        ``detection_statistic(device.cir_kind, samples)`` when the caller has
+        it already; ``samples`` is then not used (may be None).
     """
     cfg = device.toa
     kind = device.cir_kind
-    stat = detection_statistic(kind, samples)
+    stat = detection_statistic(kind, samples) if statistic is None else statistic
     n, taps_n = stat.shape
     if noise is None:
-        mu, sd = _noise_stats(kind, stat, samples, min(cfg.noise_window, taps_n // 2))
+        mu, sd = _noise_stats(kind, stat, min(cfg.noise_window, taps_n // 2))
     else:
         mu, sd = (np.broadcast_to(np.asarray(v, dtype=float), (n,)) for v in noise)
     peak_idx = np.argmax(stat, axis=1)
     peak = stat[np.arange(n), peak_idx]
     thr = np.maximum(mu + cfg.noise_threshold_multiple * sd, cfg.min_peak_ratio * peak)
+    # back search: the first sample over the threshold in [max(peak - back, 1), peak],
+    # looked for in that window only (gathered, not masked over the whole buffer)
     back = int(round(cfg.back_search_ns / device.cir_period_ns))
-    idx = np.arange(taps_n)[None, :]
-    start = np.maximum(peak_idx - back, 1)[:, None]
-    above = (stat >= thr[:, None]) & (idx >= start) & (idx <= peak_idx[:, None])
+    start = np.maximum(peak_idx - back, 1)
+    cols = start[:, None] + np.arange(back + 1)
+    win = np.take_along_axis(stat, np.minimum(cols, taps_n - 1), axis=1)
+    above = (win >= thr[:, None]) & (cols <= peak_idx[:, None])
     detected = above.any(axis=1)
-    le = np.where(detected, np.argmax(above, axis=1), peak_idx)
+    le = np.where(detected, start + np.argmax(above, axis=1), peak_idx)
     r = np.arange(n)
     s1 = stat[r, le]
     s0 = stat[r, np.maximum(le - 1, 0)]
@@ -294,6 +395,7 @@ def expected_noise_stats(device: DeviceProfile) -> tuple[float, float]:
 
 
 _LEAD_CACHE: dict[str, float] = {}
+_LEAD_LAST: dict[int, tuple[DeviceProfile, float]] = {}
 
 
 def crossing_lead_taps(device: DeviceProfile, n_phases: int = 64) -> float:
@@ -303,9 +405,15 @@ def crossing_lead_taps(device: DeviceProfile, n_phases: int = 64) -> float:
     ``toa.calibration_snr_db`` over ``n_phases`` sub-sample positions: the
     same constant an antenna-delay calibration at a reference distance removes.
     """
+    # the JSON key is exact but costs ~30 us; the detector asks per batch, so remember the
+    # last profile object seen as well (profiles are frozen)
+    last = _LEAD_LAST.get(n_phases)
+    if last is not None and last[0] is device:
+        return last[1]
     key = f"{n_phases}:{device.model_dump_json()}"
     if key not in _LEAD_CACHE:
         _LEAD_CACHE[key] = _crossing_lead(device, n_phases)
+    _LEAD_LAST[n_phases] = (device, _LEAD_CACHE[key])
     return _LEAD_CACHE[key]
 
 
@@ -367,6 +475,8 @@ def detect_in_window(
     device: DeviceProfile,
     centre_index: np.ndarray,
     rng: RNGLike,
+    *,
+    first_tap: int = 0,
 ) -> Detection:
     """Second direction of an exchange: same channel, fresh noise, detection only.
 
@@ -374,17 +484,28 @@ def detect_in_window(
     ``centre_index`` plus a margin) get noise; the noise estimate is drawn from
     its exact sampling distribution (:func:`_noise_estimate_draw`).  Equivalent
     in distribution to rendering a full second CIR, at ~5 % of the cost.
+
+    Parameters
+    ----------
+    noiseless : ndarray of shape (n, taps - first_tap), or a list of them (BFSK tones)
+        The noiseless CIR (or its window from :func:`render_cir_window`).
+    device : DeviceProfile
+    centre_index : ndarray of int, shape (n,)
+        Buffer index around which to detect (the first direction's peak).
+    rng : Generator, int or None
+    first_tap : int
+        Buffer index of ``noiseless``'s first column; earlier taps are zero.
     """
     rng = as_generator(rng)
     back = int(round(device.toa.back_search_ns / device.cir_period_ns))
     lo_m, hi_m = back + 4, 4
     tones = noiseless if isinstance(noiseless, list) else [noiseless]
-    taps_n = tones[0].shape[1]
+    taps_n = first_tap + tones[0].shape[1]
     n = tones[0].shape[0]
     start = np.clip(centre_index - lo_m, 0, taps_n - (lo_m + hi_m + 1))
     idx = start[:, None] + np.arange(lo_m + hi_m + 1)[None, :]
     sd = np.sqrt(noise_power_mw(device) / 2.0)
-    win = [add_noise(np.take_along_axis(t, idx, axis=1), sd, rng) for t in tones]
+    win = [add_noise(_taps_at(t, idx, first_tap), sd, rng) for t in tones]
     samples = energy_samples(win) if device.cir_kind == "energy" else win[0]
     noise = _noise_estimate_draw(device, n, rng)
     det = detect_first_path(samples, device, noise=noise)
@@ -400,6 +521,15 @@ def detect_in_window(
         noise_mean=det.noise_mean,
         detected=det.detected,
     )
+
+
+def _taps_at(window: np.ndarray, idx: np.ndarray, first_tap: int) -> np.ndarray:
+    """Samples at buffer indices ``idx`` (n, k) of a CIR stored from ``first_tap`` on."""
+    col = idx - first_tap
+    if window.shape[1] == 0:
+        return np.zeros(idx.shape, dtype=window.dtype)
+    vals = np.take_along_axis(window, np.clip(col, 0, window.shape[1] - 1), axis=1)
+    return np.where(col >= 0, vals, 0) if first_tap else vals
 
 
 @dataclass(frozen=True)

@@ -7,22 +7,28 @@ per shard (seeded by ``(seed, device, shard index)``) and resumable.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 
-from ..channel.link import propagate
+from ..channel.link import check_distances, propagate
 from ..channel.pathloss import SPEED_OF_LIGHT_M_S
 from ..devices import DeviceProfile, get_device
 from ..errors import SimulationError
 from ..rng import RNGLike, as_generator, child_seed
 from .cir import (
     crossing_lead_taps,
+    detect_first_path,
     detect_in_window,
+    energy_samples,
     noise_power_mw,
+    noisy_planes,
     ray_floor_gain,
+    render_cir_window,
     tx_power_mw,
 )
 from .config import SimulationConfig
@@ -61,12 +67,16 @@ def _native_scale(device: DeviceProfile, n: int, rng: np.random.Generator):
     return rxpacc * 10.0 ** (pf.a_db / 20.0), rxpacc
 
 
-def _diag_quantities(device, samples, det, scale, rxpacc) -> dict[str, np.ndarray]:
-    n, taps_n = samples.shape
+def _diag_quantities(device, mag, det, scale, rxpacc, planes=None) -> dict[str, np.ndarray]:
+    """Native diagnostics from the CIR magnitude ``mag`` (n, taps) and the detection.
+
+    ``mag`` is ``|samples|``, or the envelope ``sqrt(energy)`` that energy
+    detectors report (see :func:`_reported_cir`); ``planes`` ([re, im]) give
+    the phase of a complex CIR.
+    """
+    n, taps_n = mag.shape
     r = np.arange(n)
     kind = device.cir_kind
-    # energy detectors report the envelope sqrt(energy) (see _reported_cir)
-    mag = np.sqrt(samples) if kind == "energy" else np.abs(samples)
     # FP_INDEX is the leading edge (threshold crossing); the constant lead to the
     # path itself is what the antenna-delay calibration absorbs
     fp = det.crossing_index
@@ -82,10 +92,9 @@ def _diag_quantities(device, samples, det, scale, rxpacc) -> dict[str, np.ndarra
         "peak_index": det.peak_index.astype(float),
         "le_amp": mag[r, np.clip(det.le_tap, 0, taps_n - 1)] * scale,
     }
+    # power from the leading edge on: (mag * scale)^2 summed = scale^2 * sum of mag^2
     start = np.clip(fl - 3, 0, taps_n - 1)
-    idx = np.arange(taps_n)[None, :]
-    pw = (mag * scale[:, None]) ** 2
-    cpow_native = np.where(idx >= start[:, None], pw, 0.0).sum(axis=1)
+    cpow_native = _tail_sums(np.square(mag), start) * scale**2
     pf = device.power_formula
     if pf is not None:
         N2 = rxpacc.astype(float) ** 2
@@ -97,9 +106,20 @@ def _diag_quantities(device, samples, det, scale, rxpacc) -> dict[str, np.ndarra
             q["fp_power_dbm"] = 10 * np.log10((amps[0] ** 2 + amps[1] ** 2 + amps[2] ** 2) / N2) - pf.a_db
     else:
         q["cir_power"] = cpow_native
-    if np.iscomplexobj(samples):
-        q["poa_rad"] = np.angle(samples[r, np.clip(np.round(fp).astype(np.int64) + 1, 0, taps_n - 1)])
+    if planes is not None and len(planes) == 2:
+        t = np.clip(np.round(fp).astype(np.int64) + 1, 0, taps_n - 1)
+        q["poa_rad"] = np.arctan2(planes[1][r, t], planes[0][r, t])
     return q
+
+
+def _tail_sums(values: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """``values[i, start[i]:].sum()`` for every row, accumulated in float64 (``start < n_cols``)."""
+    n, m = values.shape
+    bounds = np.empty(2 * n, dtype=np.int64)
+    bounds[0::2] = np.arange(n) * m + start
+    bounds[1::2] = np.arange(1, n + 1) * m
+    # reduceat sums [bounds[j], bounds[j+1]): even j are the tails, odd j the next row's head
+    return np.add.reduceat(values.reshape(-1), bounds[:-1], dtype=np.float64)[0::2]
 
 
 def _diag_column(device: DeviceProfile, quantities: dict[str, np.ndarray], n: int) -> pa.Array:
@@ -113,7 +133,8 @@ def _diag_column(device: DeviceProfile, quantities: dict[str, np.ndarray], n: in
 
 def _cir_column(values: np.ndarray) -> pa.Array:
     n, taps_n = values.shape
-    flat = pa.array(np.ascontiguousarray(values, dtype=np.float32).ravel(), type=pa.float32())
+    # zero-copy for the C-contiguous float32 buffers the CIR pipeline writes
+    flat = pa.array(np.ascontiguousarray(values, dtype=np.float32).reshape(-1), type=pa.float32())
     offsets = pa.array(np.arange(n + 1, dtype=np.int32) * taps_n, type=pa.int32())
     return pa.ListArray.from_arrays(offsets, flat)
 
@@ -147,15 +168,20 @@ def _effects_offsets(effects, links, device, rng, n):
     return apply_effects(effects, links, device, rng)
 
 
-def _finish(cols: dict, measured: np.ndarray, truth: dict, skipped: dict) -> SimResult:
+def _finish(cols: dict, measured: np.ndarray, truth: dict, skipped: dict, keep: np.ndarray | None = None) -> SimResult:
+    """Table from ``cols`` plus the measured range and truth columns.
+
+    With ``keep`` (indices of the emitted rows), ``measured`` and ``truth``
+    cover every simulated row and are subset here; ``cols`` are already subset.
+    """
     neg = measured < 0
     if neg.any():
         # a chip can report a negative range; the contract stores distances >= 0
         skipped["negative_range_clipped_to_0"] = int(neg.sum())
         measured = np.where(neg, 0.0, measured)
-    cols["measured_distance_m"] = pa.array(measured)
+    cols["measured_distance_m"] = pa.array(measured if keep is None else measured[keep])
     for k, v in truth.items():
-        arr = np.asarray(v)
+        arr = np.asarray(v) if keep is None else np.asarray(v)[keep]
         cols[k] = pa.array(arr.astype(object) if arr.dtype.kind in "US" else arr)
     return SimResult(table=pa.table(cols), skipped=skipped)
 
@@ -171,6 +197,7 @@ def simulate_links(
     interval_s: float = 0.2,
     dataset: str = "sim",
     materials=None,
+    n_threads: int | None = None,
 ) -> SimResult:
     """Simulate every link (``repeats`` times) through one device.
 
@@ -188,6 +215,11 @@ def simulate_links(
         ``config.fresh_channel_per_repeat``.
     materials : dict of str -> Material, optional
         Obstacle materials (default: ``configs/obstacles/materials.yaml``).
+    n_threads : int, optional
+        Threads for the CIR pipeline (default: the CPUs this process may use,
+        at most 8).  The output does not depend on it: the links are processed
+        in fixed blocks of :data:`BLOCK_ROWS` rows, each with its own random
+        stream spawned from ``rng``.
 
     Returns
     -------
@@ -213,10 +245,104 @@ def simulate_links(
     if cfg.fresh_channel_per_repeat and repeats > 1:
         links, _ = expand_repeats(links, repeats, interval_s)
         repeats = 1
-    return _simulate_cir(links, dev, rng, cfg, effects, repeats, interval_s, dataset, materials)
+    return _simulate_cir(links, dev, rng, cfg, effects, repeats, interval_s, dataset, materials, n_threads)
 
 
-def _simulate_cir(links, dev, rng, cfg, effects, repeats, interval_s, dataset, materials=None) -> SimResult:
+#: rows per block of the CIR pipeline: small enough for its arrays (3 MB of CIR for 384
+#: DW1000 rows) to stay in cache, large enough that per-call overhead and GIL hand-offs
+#: between threads stay small.  Blocks are independent (each has its own random stream),
+#: so they can run on several threads.  Changing it changes which random numbers a row
+#: gets, not their distribution.
+BLOCK_ROWS = 384
+
+
+def _default_threads() -> int:
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        cpus = os.cpu_count() or 1
+    return max(1, min(cpus, 8))
+
+
+def _simulate_cir(links, dev, rng, cfg, effects, repeats, interval_s, dataset, materials=None, n_threads=None) -> SimResult:
+    """CIR mode: blocks of links through :func:`_cir_block`, then effects and the table."""
+    check_distances(links.true_distance_m)  # before the blocks, so the row named is the batch's
+    rows, src = expand_repeats(links, repeats, interval_s)
+    n = len(rows)
+    per_block = max(1, BLOCK_ROWS // repeats)  # links per block
+    blocks = [(a, min(a + per_block, len(links))) for a in range(0, len(links), per_block)]
+    streams = rng.spawn(len(blocks))
+    taps_n = dev.cir_taps
+    cir_re = np.empty((n, taps_n), dtype=np.float32) if cfg.store_cir else None
+    cir_im = np.empty((n, taps_n), dtype=np.float32) if cfg.store_cir and dev.cir_kind == "complex_baseband" else None
+    crossing_lead_taps(dev)  # calibrate once, before any thread needs it
+
+    def run(k: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        a, b = blocks[k]
+        rs = slice(a * repeats, b * repeats)
+        return _cir_block(
+            links.take(np.arange(a, b)), dev, streams[k], cfg, materials, repeats,
+            None if cir_re is None else cir_re[rs], None if cir_im is None else cir_im[rs],
+        )
+
+    threads = min(n_threads or _default_threads(), len(blocks))
+    if threads > 1:
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            parts = list(pool.map(run, range(len(blocks))))
+    else:
+        parts = [run(k) for k in range(len(blocks))]
+    res, q = ({key: np.concatenate([p[i][key] for p in parts]) for key in parts[0][i]} for i in (0, 1))
+
+    ok = res["ok"]
+    skipped = {}
+    if not ok.all():
+        skipped["link_lost_low_snr"] = int((~ok).sum())
+    toa_err = 0.5 * (res["toa_err_a"] + res["toa_err_b"])  # TWR averages the two receptions
+    rows = rows.with_(rx_power_dbm=res["rx_dbm"], fp_power_dbm=res["fp_dbm"])
+    off, truth_fx = _effects_offsets(effects, rows, dev, rng, n)
+
+    keep = None if ok.all() else np.flatnonzero(ok)  # lost links are not emitted
+
+    def pick(values: np.ndarray) -> np.ndarray:
+        return values if keep is None else values[keep]
+
+    n_out = n if keep is None else len(keep)
+    cols = _base_columns(rows if keep is None else rows.take(keep), dev, dataset)
+    if dev.power_formula is not None:
+        cols["rx_power_dbm"] = pa.array(pick(q["rx_power_dbm"]).astype(np.float32))
+        cols["fp_power_dbm"] = pa.array(pick(q["fp_power_dbm"]).astype(np.float32))
+    cols["noise_std"] = pa.array(pick(q["noise_std"]).astype(np.float32))
+    if cfg.store_cir:
+        cols["cir_re"] = _cir_column(pick(cir_re))
+        cols["cir_im"] = _cir_column(pick(cir_im)) if cir_im is not None else pa.nulls(n_out, type=pa.list_(pa.float32()))
+        cols["cir_period_ns"] = pa.array(np.full(n_out, dev.cir_period_ns, dtype=np.float32))
+    cols["fp_index"] = pa.array(pick(q["fp_index"]).astype(np.float32))
+    cols["diag"] = _diag_column(dev, {k: pick(v) for k, v in q.items()}, n_out)
+    truth = {
+        "truth_first_path_index": res["f0"],
+        "truth_toa_error_m": toa_err,
+        "truth_toa_error_initiator_m": res["toa_err_a"],
+        "truth_toa_error_responder_m": res["toa_err_b"],
+        "truth_rx_power_dbm": res["rx_dbm"],
+        "truth_fp_power_dbm": res["fp_dbm"],
+        "truth_snr_db": res["snr_db"],
+        "truth_direct_attenuation_db": res["direct_att_db"],
+        "truth_direct_excess_delay_m": res["direct_excess_m"],
+        "truth_crossing_lead_taps": np.full(n, crossing_lead_taps(dev)),
+        **truth_fx,
+    }
+    measured = rows.true_distance_m + toa_err + off
+    return _finish(cols, measured, truth, skipped, keep)
+
+
+def _cir_block(links, dev, rng, cfg, materials, repeats, cir_re, cir_im):
+    """Channel, CIR, noise and detection of both TWR directions for one block of links.
+
+    Writes the reported CIR (native units) into ``cir_re`` / ``cir_im`` (views
+    of this block's output rows, or None) and returns two dicts of per-row
+    arrays: truth and detection quantities, and the diagnostics
+    (:func:`_diag_quantities`).
+    """
     n_links = len(links)
     extra = links.extra or {}
     ch = propagate(
@@ -232,90 +358,96 @@ def _simulate_cir(links, dev, rng, cfg, effects, repeats, interval_s, dataset, m
         ray_floor_gain=ray_floor_gain(dev),
         materials=materials,
     )
-    from .cir import _clean_samples, add_noise, detect_first_path, energy_samples
-
     f0_link = rng.uniform(*dev.toa.first_path_index, size=n_links)
+    # only taps from `first` on can hold signal (render_cir_window); all tones share it
     if dev.cir_kind == "energy":
-        clean = [
-            _render_tone(ch, dev, f0_link, f) for f in (dev.fsk_tone_offsets_hz or (0.0,))
+        windows = [
+            render_cir_window(ch, dev, f0_link, n_taps=dev.cir_taps, freq_offset_hz=f)
+            for f in (dev.fsk_tone_offsets_hz or (0.0,))
         ]
+        first = windows[0][0]
+        clean = [w for _, w in windows]
     else:
-        clean = _clean_samples(ch, dev, f0_link, dev.cir_taps)
-    rows, src = expand_repeats(links, repeats, interval_s)
-    n = len(rows)
+        first, clean = render_cir_window(ch, dev, f0_link, n_taps=dev.cir_taps)
+    src = np.repeat(np.arange(n_links), repeats)
+    n = len(src)
     f0 = f0_link[src]
     sd = np.sqrt(noise_power_mw(dev) / 2.0)
+    taps_n = dev.cir_taps
+    # first direction: the full noisy buffer, in float32 planes (noisy_planes); coherent
+    # chips write it straight into the output rows
+    planes = None
     if dev.cir_kind == "energy":
         clean_r = [c[src] for c in clean] if repeats > 1 else clean
-        samples = energy_samples([add_noise(c, sd, rng) for c in clean_r])
+        energy = np.zeros((n, taps_n), dtype=np.float32)
+        for c in clean_r:  # mean energy of the tones (energy_samples), accumulated in place
+            for plane in noisy_planes(c, first, taps_n, sd, rng):
+                energy += np.square(plane, out=plane)
+        energy /= len(clean_r)
+        stat, mag = energy, np.sqrt(energy)
     else:
         clean_r = clean[src] if repeats > 1 else clean
-        samples = add_noise(clean_r, sd, rng)
-    det_a = detect_first_path(samples, dev)
-    det_b = detect_in_window(clean_r, dev, det_a.peak_index, rng)
+        out = [cir_re, cir_im] if cir_im is not None else [cir_re] if cir_re is not None else None
+        planes = noisy_planes(clean_r, first, taps_n, sd, rng, out=out)
+        stat = mag = _magnitude(planes)
+    det_a = detect_first_path(None, dev, statistic=stat)
+    det_b = detect_in_window(clean_r, dev, det_a.peak_index, rng, first_tap=first)
 
-    # acquisition: the true peak SNR of the link must reach the detection SNR
+    # acquisition: the true peak SNR of the link must reach the detection SNR (the
+    # noiseless CIR is zero before `first`)
     if dev.cir_kind == "energy":
-        clean_peak = energy_samples(clean_r).max(axis=1)
+        clean_peak = _row_max(energy_samples(clean_r))
         snr_db = 10 * np.log10(np.maximum(clean_peak, 1e-300) / noise_power_mw(dev))
     else:
-        clean_peak = np.abs(clean_r).max(axis=1)
+        clean_peak = _row_max(np.abs(clean_r))
         snr_db = 10 * np.log10(np.maximum(clean_peak, 1e-300) ** 2 / noise_power_mw(dev))
     ok = det_a.detected & det_b.detected & (snr_db >= dev.link.detection_snr_db)
-    skipped = {}
-    if not ok.all():
-        skipped["link_lost_low_snr"] = int((~ok).sum())
 
     T = dev.cir_period_s
-    toa_err_a = (det_a.toa_index - f0) * T * SPEED_OF_LIGHT_M_S
-    toa_err_b = (det_b.toa_index - f0) * T * SPEED_OF_LIGHT_M_S
-    toa_err = 0.5 * (toa_err_a + toa_err_b)  # TWR averages the two receptions
-
     p_tot = ch.power_gain() * tx_power_mw(dev)
     p_dp = np.abs(ch.gain[: ch.n]) ** 2 * tx_power_mw(dev)  # direct rays come first
     with np.errstate(divide="ignore"):
         rx_dbm = (10 * np.log10(p_tot))[src]
         fp_dbm = (10 * np.log10(np.maximum(p_dp, 1e-300)))[src]
-    rows = rows.with_(rx_power_dbm=rx_dbm, fp_power_dbm=fp_dbm)
-    off, truth_fx = _effects_offsets(effects, rows, dev, rng, n)
 
     scale, rxpacc = _native_scale(dev, n, rng)
-    q = _diag_quantities(dev, samples, det_a, scale, rxpacc)
-    cols = _base_columns(rows, dev, dataset)
-    keep = np.flatnonzero(ok)
-    if dev.power_formula is not None:
-        cols["rx_power_dbm"] = pa.array(q["rx_power_dbm"].astype(np.float32))
-        cols["fp_power_dbm"] = pa.array(q["fp_power_dbm"].astype(np.float32))
-    cols["noise_std"] = pa.array(q["noise_std"].astype(np.float32))
-    if cfg.store_cir:
+    q = _diag_quantities(dev, mag, det_a, scale, rxpacc, planes)
+    if cir_re is not None:  # the reported CIR in native units
         if dev.cir_kind == "complex_baseband":
-            native = samples * scale[:, None].astype(np.float32)
-            cols["cir_re"] = _cir_column(native.real)
-            cols["cir_im"] = _cir_column(native.imag)
+            s32 = scale.astype(np.float32)[:, None]
+            cir_re *= s32  # in place: these planes are the output rows
+            cir_im *= s32
         else:
-            cols["cir_re"] = _cir_column(_reported_cir(dev, samples) * scale[:, None])
-            cols["cir_im"] = pa.nulls(n, type=pa.list_(pa.float32()))
-        cols["cir_period_ns"] = pa.array(np.full(n, dev.cir_period_ns, dtype=np.float32))
-    cols["fp_index"] = pa.array(det_a.crossing_index.astype(np.float32))
-    cols["diag"] = _diag_column(dev, q, n)
-    truth = {
-        "truth_first_path_index": f0,
-        "truth_toa_error_m": toa_err,
-        "truth_toa_error_initiator_m": toa_err_a,
-        "truth_toa_error_responder_m": toa_err_b,
-        "truth_rx_power_dbm": rx_dbm,
-        "truth_fp_power_dbm": fp_dbm,
-        "truth_snr_db": snr_db,
-        "truth_direct_attenuation_db": ch.direct_attenuation_db[src],
-        "truth_direct_excess_delay_m": ch.direct_excess_delay_s[src] * SPEED_OF_LIGHT_M_S,
-        "truth_crossing_lead_taps": np.full(n, crossing_lead_taps(dev)),
-        **truth_fx,
+            reported = _reported_cir(dev, stat if dev.cir_kind == "energy" else planes[0])
+            np.multiply(reported, scale[:, None], out=cir_re, casting="same_kind")
+    per_row = {
+        "ok": ok,
+        "f0": f0,
+        "toa_err_a": (det_a.toa_index - f0) * T * SPEED_OF_LIGHT_M_S,
+        "toa_err_b": (det_b.toa_index - f0) * T * SPEED_OF_LIGHT_M_S,
+        "snr_db": snr_db,
+        "rx_dbm": rx_dbm,
+        "fp_dbm": fp_dbm,
+        "direct_att_db": ch.direct_attenuation_db[src],
+        "direct_excess_m": ch.direct_excess_delay_s[src] * SPEED_OF_LIGHT_M_S,
     }
-    measured = rows.true_distance_m + toa_err + off
-    res = _finish(cols, measured, truth, skipped)
-    if len(keep) < n:
-        res = SimResult(table=res.table.take(pa.array(keep)), skipped=res.skipped)
-    return res
+    return per_row, q
+
+
+def _magnitude(planes: list[np.ndarray]) -> np.ndarray:
+    """``|re + j im|`` (or ``|x|``) of float32 planes (sqrt of the sum of squares: ~3x
+    faster than ``np.hypot``; CIR values are far from float32 under/overflow)."""
+    if len(planes) == 1:
+        return np.abs(planes[0])
+    re, im = planes
+    mag = np.square(re)
+    mag += np.square(im)
+    return np.sqrt(mag, out=mag)
+
+
+def _row_max(values: np.ndarray) -> np.ndarray:
+    """Maximum of every row (0 for rows of an empty window)."""
+    return values.max(axis=1) if values.shape[1] else np.zeros(values.shape[0])
 
 
 def _reported_cir(dev: DeviceProfile, samples: np.ndarray) -> np.ndarray:
@@ -327,12 +459,6 @@ def _reported_cir(dev: DeviceProfile, samples: np.ndarray) -> np.ndarray:
     runs on the energy samples.
     """
     return np.sqrt(samples) if dev.cir_kind == "energy" else samples
-
-
-def _render_tone(ch, dev, f0, f):
-    from .cir import render_cir
-
-    return render_cir(ch, dev, f0, n_taps=dev.cir_taps, freq_offset_hz=f)
 
 
 def scene_batch(cfg: SimulationConfig, rng: RNGLike = None) -> LinkBatch:
