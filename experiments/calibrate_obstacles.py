@@ -54,8 +54,14 @@ TABLE_3_3 = {
 }
 DEVICES = ("dw1000", "3db")
 
+#: lower bounds of device parameters fitted in NLOS stages.  A processing gain under ~41 dB
+#: leaves a DW1000 link through concrete at 10 m within a few dB of the detection threshold,
+#: and the detector then jumps metres late now and then, which Table 3.3 (concrete std 0.07 m)
+#: rules out.
+DEVICE_BOUNDS = {"link.processing_gain_db": 41.0}
 
-def loss(stats, ref) -> float:
+
+def loss(stats, ref, use_mean: bool = True) -> float:
     """Squared misfit of (mean, std, IQR), plus hinge terms that keep the fit inside the
     acceptance bands of issue 2 (mean within 0.05 m, std within a factor 1.5) with a margin
     (0.04 m, factor 1.4) wherever the model can reach them."""
@@ -63,9 +69,18 @@ def loss(stats, ref) -> float:
     mr, sr, qr = ref
     s, q = max(s, 1e-4), max(q, 1e-4)
     # 1.5 cm on the mean and 15 % on the spreads weigh the same
-    base = ((m - mr) / 0.015) ** 2 + (np.log(s / sr) / 0.15) ** 2 + 0.5 * (np.log(q / qr) / 0.2) ** 2
-    hinge = (max(0.0, abs(m - mr) - 0.04) / 0.005) ** 2 + (max(0.0, abs(np.log(s / sr)) - np.log(1.4)) / 0.02) ** 2
+    base = (np.log(s / sr) / 0.15) ** 2 + 0.5 * (np.log(q / qr) / 0.2) ** 2
+    hinge = (max(0.0, abs(np.log(s / sr)) - np.log(1.4)) / 0.02) ** 2
+    if use_mean:
+        base += ((m - mr) / 0.015) ** 2
+        hinge += (max(0.0, abs(m - mr) - 0.04) / 0.005) ** 2
     return base + hinge
+
+
+#: conditions whose mean the model cannot reach (see docs/simulator.md): fit the spread only.
+#: Behind drywall the thesis measured slightly *negative* errors, which no mechanism of the
+#: model produces; chasing that mean would only shrink the spread the slab adds.
+SPREAD_ONLY = {"drywall"}
 
 
 def _with(mat: Material, **upd) -> Material:
@@ -107,7 +122,7 @@ class Fit:
 
     def objective(self, condition: str, **kw) -> float:
         st = self.stats(condition, **kw)
-        return sum(loss(st[d], TABLE_3_3[d][condition]) for d in DEVICES)
+        return sum(loss(st[d], TABLE_3_3[d][condition], use_mean=condition not in SPREAD_ONLY) for d in DEVICES)
 
     def stage_p3_cir(self):
         """K-factor of the office environment from P3 Table 3 (CIR statistics of DW3000, 3db,
@@ -151,7 +166,10 @@ class Fit:
         x0 = [self.devices["dw1000"].link.processing_gain_db, self.devices["3db"].link.processing_gain_db]
         res = minimize(f, x0, method="Nelder-Mead", options={"maxiter": self.maxiter, "xatol": 0.1, "fatol": 0.05, "initial_simplex": _simplex(x0, [4, 6])})
         self.k0_db, self.devices = unpack(res.x)
-        self.record["stages"]["los"] = {"x": res.x.tolist(), "loss": float(res.fun), "stats": self.stats("los")}
+        self.record["stages"]["los"] = {
+            "keys": ["dev:dw1000:link.processing_gain_db", "dev:3db:link.processing_gain_db"],
+            "x": res.x.tolist(), "loss": float(res.fun), "stats": self.stats("los"),
+        }
 
     def stage_material(self, name: str, keys: list[str], steps: list[float]):
         """Fit material ``name``; keys ``dev:<id>:<section>.<field>`` fit device parameters too."""
@@ -169,7 +187,8 @@ class Fit:
                 _, dev_id, path = k.split(":")
                 section, field = path.split(".")
                 dev = devs[dev_id]
-                devs[dev_id] = dev.model_copy(update={section: getattr(dev, section).model_copy(update={field: max(vals[k], 0.0)})})
+                v = max(vals[k], DEVICE_BOUNDS.get(path, 0.0))
+                devs[dev_id] = dev.model_copy(update={section: getattr(dev, section).model_copy(update={field: v})})
             return _with(mat0, **upd), devs
 
         def f(x):

@@ -20,11 +20,12 @@ CASES = [(dev, cond) for dev in ("dw1000", "3db") for cond in ("los", "drywall",
 #: known shortfall, kept visible: behind drywall the thesis measured ranges *shorter* than in
 #: LOS after calibration (DW1000 -0.01 m, 3db -0.04 m). No mechanism of the model shortens a
 #: range behind a slab (excess delay >= 0, weaker signal -> later leading edge), and the extra
-#: spread behind drywall (DW1000 0.09 m vs 0.05 m in LOS) can only come from a positive
-#: excess-delay spread, which lifts the mean: both chips land at about +0.04 m.
+#: spread behind drywall (DW1000 0.09 m vs 0.05 m in LOS) comes from the slab's excess-delay
+#: spread, which lifts the mean: the calibration fits the drywall spread only, and both chips
+#: land at about +0.06 m.
 MEAN_SHORTFALL = {
-    ("dw1000", "drywall"): "no mechanism for the negative drywall bias of Table 3.3 (sim ~+0.04 m)",
-    ("3db", "drywall"): "no mechanism for the negative drywall bias of Table 3.3 (sim ~+0.04 m)",
+    ("dw1000", "drywall"): "no mechanism for the negative drywall bias of Table 3.3 (sim ~+0.06 m)",
+    ("3db", "drywall"): "no mechanism for the negative drywall bias of Table 3.3 (sim ~+0.06 m)",
 }
 
 
@@ -37,8 +38,7 @@ def p2_stats():
 
 
 def _cases(shortfall):
-    # not strict: the DW1000 drywall mean sits 2 mm outside the band, so another seed can pass it
-    return [pytest.param(*c, marks=pytest.mark.xfail(reason=shortfall[c], strict=False)) if c in shortfall else c for c in CASES]
+    return [pytest.param(*c, marks=pytest.mark.xfail(reason=shortfall[c], strict=True)) if c in shortfall else c for c in CASES]
 
 
 @pytest.mark.parametrize(("dev", "cond"), _cases(MEAN_SHORTFALL))
@@ -66,10 +66,10 @@ def test_same_scene_different_devices_give_different_errors():
     """P3 Table 2 spirit: identical links, different chips, different error distributions."""
     from scipy.stats import ks_2samp
 
-    # the same 400 independent links (one measurement each) through each chip
-    errs = {dev: p2_errors(dev, "metal", seed=900, n_positions=40, repeats=1, calibrate=False) for dev in ("dw1000", "3db", "tdsr")}
+    # the same 1000 independent links (one measurement each) through each chip
+    errs = {dev: p2_errors(dev, "metal", seed=900, n_positions=100, repeats=1, calibrate=False) for dev in ("dw1000", "3db", "tdsr")}
     for a, b in (("dw1000", "3db"), ("dw1000", "tdsr"), ("3db", "tdsr")):
-        # p < 1e-3 on 400 vs 400 samples: the distributions differ, not just the draws
+        # p < 1e-3 on 1000 vs 1000 samples: the distributions differ, not just the draws
         assert ks_2samp(errs[a], errs[b]).pvalue < 1e-3, (a, b)
 
 

@@ -11,7 +11,7 @@
 #   profile is taken as representative; at other distances every diffuse ray is re-weighted by
 #   the extra spreading loss of its excess path (uwbml.channel.link.propagate).  An assumption
 #   of uwbml, not a value of the 802.15.4a report (its office campaigns span ~3-28 m).
-office_los:      {sv: office_los,      k0_db: 2.17, shadowing_db: 1.9}
+office_los:      {sv: office_los,      k0_db: 1.36, shadowing_db: 1.9}
 office_nlos:     {sv: office_nlos,     k0_db: -6.0, shadowing_db: 3.9}
 residential_los: {sv: residential_los, k0_db: 6.0, shadowing_db: 2.22}
 residential_nlos: {sv: residential_nlos, k0_db: -6.0, shadowing_db: 3.51}

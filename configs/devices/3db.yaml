@@ -19,7 +19,7 @@ cir_complex: false
 cir_kind: energy
 cir_native_scale: 1.0e6           # arbitrary native energy unit (not dBm; P3 sec. 5.4)
 toa:
-  noise_threshold_multiple: 23.67     # in energy: mean + NTM * std of the noise energy; calibrated
+  noise_threshold_multiple: 25.76     # in energy: mean + NTM * std of the noise energy; calibrated
   back_search_ns: 60
   min_peak_ratio: 0.0              # a threshold relative to the peak would bias NLOS ranges of the wide 3db pulse
   first_path_index: [129.0, 133.0]  # ~131 (issue 2 / P3 measurements)
@@ -28,7 +28,7 @@ toa:
 link:
   tx_power_dbm: -15.1             # -41.3 dBm/MHz over 380 MHz (average PSD limit)
   noise_figure_db: 6.0
-  processing_gain_db: 45.42        # pulse integration of the LRP burst; fitted to Table 3.3
+  processing_gain_db: 50.17        # pulse integration of the LRP burst; fitted to Table 3.3
   detection_snr_db: 12.0
 diagnostics:
   - {name: PEAK_AMPL, quantity: peak_amp, unit: "native (not dBm)", description: "peak CIR envelope amplitude"}

@@ -27,7 +27,7 @@ toa:
 link:
   tx_power_dbm: -14.3             # -41.3 dBm/MHz over 499.2 MHz (thesis sec. 3.2.1)
   noise_figure_db: 6.0
-  processing_gain_db: 37.36        # preamble accumulation; fitted to Table 3.3 (experiments/calibrate_obstacles.py)
+  processing_gain_db: 41.00        # preamble accumulation; fitted to Table 3.3 (experiments/calibrate_obstacles.py)
   detection_snr_db: 12.0
 diagnostics:
   - {name: FP_AMPL1, quantity: fp_ampl1, unit: "accumulator magnitude", description: "magnitude at tap floor(FP_INDEX)+1 (UM reg 0x15)"}

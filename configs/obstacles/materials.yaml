@@ -7,25 +7,25 @@ materials:
   drywall:
     description: gypsum wall between rooms, 12.5 cm (thesis sec. 3.2.4)
     reference_thickness_m: 0.125
-    excess_delay_m: {mean: 0.0, std: 0.08077210268706794}
-    direct_attenuation_db: {mean: 0.0, std: 1.0}
+    excess_delay_m: {mean: 0.039181236361185, std: 0.09983301587667862}
+    direct_attenuation_db: {mean: 0.24324940822155938, std: 1.0}
     multipath_delayed: true
     multipath_attenuation_db: {mean: 0.0, std: 1.0}
   concrete:
     description: concrete wall between rooms, 29 cm (thesis sec. 3.2.4)
     reference_thickness_m: 0.29
-    excess_delay_m: {mean: 0.38876641874083095, std: 0.0727722895991635}
-    direct_attenuation_db: {mean: 5.9976961807107685, std: 2.0}
+    excess_delay_m: {mean: 0.38991786304526943, std: 0.0797261400068017}
+    direct_attenuation_db: {mean: 5.182058515745288, std: 2.0}
     multipath_delayed: true
-    multipath_attenuation_db: {mean: 1.2803099514540421, std: 2.0}
+    multipath_attenuation_db: {mean: 1.1818559860633202, std: 2.0}
   human:
     description: person standing in front of one node (thesis sec. 3.2.4)
-    direct_attenuation_db: {mean: 38.76074189663399, std: 5.0}
-    early_block_ns: 1.7926822732281944
+    direct_attenuation_db: {mean: 40.2814211194698, std: 5.0}
+    early_block_ns: 2.0498816371549387
     early_attenuation_db: {mean: 25.0, std: 3.0}
     diffraction:
       n_paths: 1
-      excess_delay_m: {mean: 0.7556441017295299, std: 0.5947066272726126}
+      excess_delay_m: {mean: 0.797887885577125, std: 0.6122384085361702}
       relative_gain_db: {mean: -3.0, std: 3.0}
   metal:
     description: metal surface (TV screen, fridge) on the direct path (P3 Table 2)
