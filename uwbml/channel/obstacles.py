@@ -25,9 +25,9 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
+from ..config_files import read_yaml_mapping, validate_model
 from ..errors import ConfigError
 from ..paths import config_dir
 
@@ -75,19 +75,10 @@ class Material(_Frozen):
 
 @lru_cache(maxsize=4)
 def _load(path: str) -> dict[str, Material]:
-    try:
-        raw = yaml.safe_load(open(path).read())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"cannot read materials file {path}: {exc}") from exc
-    mats = raw.get("materials") if isinstance(raw, dict) else None
+    mats = read_yaml_mapping(path, "materials file").get("materials")
     if not isinstance(mats, dict):
         raise ConfigError(f"{path} must contain a 'materials' mapping")
-    out = {}
-    for name, spec in mats.items():
-        try:
-            out[name] = Material.model_validate(spec)
-        except ValidationError as exc:
-            raise ConfigError(f"invalid material {name!r} in {path}:\n{exc}") from exc
+    out = {name: validate_model(Material, spec, f"material {name!r} in", path) for name, spec in mats.items()}
     out.setdefault("los", Material(description="no obstruction"))
     return out
 

@@ -9,9 +9,7 @@ from __future__ import annotations
 from functools import cache
 from pathlib import Path
 
-import yaml
-from pydantic import ValidationError
-
+from ..config_files import read_yaml_mapping, validate_model
 from ..errors import ConfigError, UnknownDeviceError
 from ..paths import config_dir
 from .profile import DeviceProfile
@@ -22,16 +20,7 @@ __all__ = ["get_device", "list_devices", "load_device_file"]
 def load_device_file(path: str | Path) -> DeviceProfile:
     """Parse and validate one device YAML file."""
     path = Path(path)
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"cannot read device config {path}: {exc}") from exc
-    if not isinstance(raw, dict):
-        raise ConfigError(f"device config {path} must be a mapping, got {type(raw).__name__}")
-    try:
-        return DeviceProfile.model_validate(raw)
-    except ValidationError as exc:
-        raise ConfigError(f"invalid device config {path}:\n{exc}") from exc
+    return validate_model(DeviceProfile, read_yaml_mapping(path, "device config"), "device config", path)
 
 
 @cache

@@ -5,11 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from ..channel.link import ChannelConfig
-from ..errors import ConfigError
+from ..config_files import read_yaml_mapping, validate_model
 
 __all__ = ["NlosFraction", "SimulationConfig", "load_simulation_config"]
 
@@ -85,19 +84,11 @@ class SimulationConfig(BaseModel):
 def load_simulation_config(path: str | Path, **overrides) -> SimulationConfig:
     """Read and validate a simulation YAML file; ``overrides`` replace top-level keys."""
     path = Path(path)
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"cannot read simulation config {path}: {exc}") from exc
-    if not isinstance(raw, dict):
-        raise ConfigError(f"simulation config {path} must be a mapping")
+    raw = read_yaml_mapping(path, "simulation config")
     raw.update({k: v for k, v in overrides.items() if v is not None})
     if isinstance(raw.get("scene"), str) and not raw["scene"].endswith((".yaml", ".yml")):
         pass
     elif isinstance(raw.get("scene"), str):
         p = Path(raw["scene"])
         raw["scene"] = str(p if p.is_absolute() or p.exists() else path.parent / p)
-    try:
-        return SimulationConfig.model_validate(raw)
-    except ValidationError as exc:
-        raise ConfigError(f"invalid simulation config {path}:\n{exc}") from exc
+    return validate_model(SimulationConfig, raw, "simulation config", path)

@@ -38,7 +38,6 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-import yaml
 from pydantic import (
     AfterValidator,
     BaseModel,
@@ -49,6 +48,7 @@ from pydantic import (
     model_validator,
 )
 
+from ..config_files import read_yaml_mapping
 from ..errors import ConfigError
 from ..paths import config_dir
 from ..rng import RNGLike, as_generator
@@ -454,11 +454,7 @@ def load_scene(path_or_name: str | Path) -> Scene:
                 f"unknown scene {str(path_or_name)!r}; known scenes: {', '.join(list_scenes())}. "
                 "Pass a path to a YAML file or add configs/scenes/<name>.yaml."
             )
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"cannot read scene config {path}: {exc}") from exc
-    return scene_from_dict(raw, str(path))
+    return scene_from_dict(read_yaml_mapping(path, "scene config"), str(path))
 
 
 def list_scenes() -> list[str]:

@@ -9,9 +9,9 @@ from types import MappingProxyType
 from typing import Any, ClassVar, Literal
 
 import numpy as np
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from ...config_files import read_yaml_mapping
 from ...devices.profile import DeviceProfile
 from ...errors import ConfigError, SimulationError
 from ...rng import RNGLike, as_generator, child_seed
@@ -203,11 +203,8 @@ def build_effects(config: Sequence[Mapping[str, Any] | EffectSpec]) -> list[Rang
 def load_effects_config(path: str | Path) -> list[RangeEffect]:
     """Read a YAML file with a top-level ``effects:`` list and build it."""
     path = Path(path)
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"cannot read effects config {path}: {exc}") from exc
-    if not isinstance(raw, dict) or "effects" not in raw:
+    raw = read_yaml_mapping(path, "effects config", expect="a mapping with an 'effects' list")
+    if "effects" not in raw:
         raise ConfigError(f"effects config {path} must be a mapping with an 'effects' list")
     return build_effects(raw["effects"])
 
