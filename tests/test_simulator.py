@@ -140,3 +140,25 @@ def test_demo_quick_writes_the_machine_readable_outputs(tmp_path):
     figs = sorted(p.name for p in (tmp_path / "demo" / "figures").glob("*.png"))
     assert figs == ["error_distributions.png", "error_vs_distance.png", "example_cirs.png"]
     assert list((tmp_path / "demo" / "data").glob("*/manifest.json"))
+
+
+def test_cli_import_csv_with_the_example_map(tmp_path, capsys):
+    from uwbml.paths import config_dir
+
+    csv = tmp_path / "log.csv"
+    csv.write_text(
+        "t_ms,run,seq,node,ax_cm,ay_cm,az_cm,range_mm,truth_mm,rssi,fp_rssi,los,rxpacc\n"
+        "0,r1,0,A1,0,0,250,3120,3000,-80.5,-83.0,true,120\n"
+        "100,r1,1,A1,0,0,250,5230,5000,-84.0,-88.5,false,118\n"
+    )
+    out = tmp_path / "imp"
+    rc = cli_main(["import", "csv", str(csv), "--map", str(config_dir("importers") / "example_csv_map.yaml"), "--out", str(out), "--quiet"])
+    assert rc == 0
+    assert json.loads(capsys.readouterr().out)["rows"] == 2
+    df = read_dataset(out)
+    np.testing.assert_allclose(df["measured_distance_m"], [3.12, 5.23])
+    np.testing.assert_allclose(df["time_s"], [0.0, 0.1])
+    assert cli_main(["import", "csv", str(csv), "--out", str(tmp_path / "x"), "--quiet"]) == 2
+    assert "needs --map" in capsys.readouterr().err
+    assert cli_main(["import", "nosuchformat", "--out", str(tmp_path / "y"), "--quiet"]) == 2
+    assert "unknown format" in capsys.readouterr().err

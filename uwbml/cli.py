@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from .errors import UwbmlError
+from .errors import ConfigError, UwbmlError
 
 __all__ = ["main", "build_parser"]
 
@@ -33,6 +33,29 @@ def _cmd_demo(args) -> int:
 
     rep = run_demo(args.out, quick=args.quick, seed=args.seed, progress=not args.quiet)
     print(f"report: {Path(args.out) / 'report.md'} ({rep['runtime_s']} s)")
+    return 0
+
+
+def _cmd_import(args) -> int:
+    from .io import ShardWriter
+    from .io.importers import IMPORTERS, read_csv_mapped
+    from .paths import data_root
+
+    fmt = args.format
+    if fmt == "csv":
+        if not args.map:
+            raise ConfigError("uwbml import csv needs --map COLUMN_MAP.yaml (see configs/importers/example_csv_map.yaml)")
+        res = read_csv_mapped(args.src, args.map)
+    else:
+        if fmt not in IMPORTERS:
+            raise ConfigError(f"unknown format {fmt!r}; known: {', '.join(sorted([*IMPORTERS, 'csv']))}")
+        src = args.src or data_root(args.data_root) / fmt.split("_")[0]
+        res = IMPORTERS[fmt](src, progress=not args.quiet)
+    skipped = {k: int(v) for k, v in (res.counts.get("skipped") or {}).items()}
+    writer = ShardWriter(args.out, dataset_name=fmt, meta={"format": fmt, "source": str(args.src or "data root")}, n_shards=1)
+    writer.write_shard(0, res.frame, skipped=skipped)
+    counts = {k: v for k, v in res.counts.items() if isinstance(v, (int, float, str, dict, list))}
+    print(json.dumps({"out": str(args.out), "rows": len(res.frame), "counts": counts}, indent=2, default=str))
     return 0
 
 
@@ -66,6 +89,14 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(func=_cmd_demo)
+
+    m = sub.add_parser("import", help="import a measured dataset into the data contract (parquet)")
+    m.add_argument("format", help="kolakowski2018 | hanyang2025 | hanyang2025_dynamic | csv")
+    m.add_argument("src", nargs="?", default=None, help="dataset folder or CSV file (default: the data root's folder)")
+    m.add_argument("--out", required=True, help="output directory")
+    m.add_argument("--map", help="csv only: YAML column map onto the data contract")
+    m.add_argument("--quiet", action="store_true")
+    m.set_defaults(func=_cmd_import)
 
     v = sub.add_parser("devices", help="list the device profiles")
     v.set_defaults(func=_cmd_devices)

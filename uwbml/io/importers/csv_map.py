@@ -33,19 +33,21 @@ from __future__ import annotations
 import difflib
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
-import yaml
 
+from ...config_files import read_yaml_mapping
 from ...errors import ConfigError, DataValidationError
 from ..schema import NULLABLE_REQUIRED, OPTIONAL_COLUMNS, REQUIRED_COLUMNS, validated_table
 
-__all__ = ["ImportResult", "read_csv_mapped", "load_column_map", "UNIT_FACTORS"]
+# one result type for every importer (defined with the first one)
+from .result import ImportResult
+
+__all__ = ["read_csv_mapped", "load_column_map", "UNIT_FACTORS"]
 
 SPEED_OF_LIGHT_M_S = 299_792_458.0
 
@@ -68,24 +70,6 @@ _POWER_UNITS = ("dBm", "dBW", "mW", "W")  # logarithmic: handled by _to_dbm
 _TRUE = {"true", "1", "yes", "y", "t", "los"}
 _FALSE = {"false", "0", "no", "n", "f", "nlos"}
 _UNSUPPORTED = {"cir_re", "cir_im"}  # a CIR is not one CSV cell
-
-
-@dataclass(frozen=True)
-class ImportResult:
-    """What an importer returns.
-
-    Attributes
-    ----------
-    frame : pandas.DataFrame
-        One row per range, in data-contract columns; passes
-        :func:`uwbml.io.validate_table`.
-    counts : dict
-        Rows read and rows skipped, with reasons (importer-specific keys;
-        ``counts["skipped"]`` maps each skip reason to a count).
-    """
-
-    frame: pd.DataFrame
-    counts: dict[str, Any] = field(default_factory=dict)
 
 
 def _unit_kind(column: str) -> str | None:
@@ -123,14 +107,10 @@ def load_column_map(column_map: Mapping[str, Any] | str | os.PathLike) -> dict[s
     """
     where = "column map"
     if isinstance(column_map, (str, os.PathLike)):
-        path = Path(column_map)
-        where = f"column map {path}"
-        if not path.is_file():
-            raise ConfigError(f"{where}: file not found")
-        try:
-            column_map = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{where}: not valid YAML ({exc})") from None
+        where = f"column map {column_map}"
+        column_map = read_yaml_mapping(
+            column_map, "column map", "a mapping {contract_column: spec}"
+        )
     if not isinstance(column_map, Mapping):
         raise ConfigError(
             f"{where}: expected a mapping {{contract_column: spec}}, got {type(column_map).__name__}"
@@ -225,8 +205,10 @@ def _convert(name: str, spec: dict, raw: pd.DataFrame, path: Path) -> Any:
     src = spec["column"]
     col = raw[src]
     if pa.types.is_string(target):
-        return col.astype(object).where(col.notna(), None).map(
-            lambda v: v if v is None else str(v).strip()
+        return (
+            col.astype(object)
+            .where(col.notna(), None)
+            .map(lambda v: v if v is None else str(v).strip())
         )
     if pa.types.is_boolean(target):
         return _bool(col, path, src)

@@ -1,4 +1,4 @@
-"""Importer for the Hanyang 2025 outdoor UWB dataset (static measurements).
+"""Importers for the Hanyang 2025 outdoor UWB dataset (static and dynamic measurements).
 
 Layout (``<data root>/hanyang2025/CARD.md``)::
 
@@ -37,6 +37,25 @@ Skipped lines, all counted in ``ImportResult.counts``:
   :class:`~uwbml.errors.DataValidationError` naming the file and line.
 
 Files that hold only a header are counted in ``counts["header_only_files"]``.
+
+Dynamic runs (:func:`read_hanyang2025_dynamic`),
+``Dynamic_measurements/{LOS,NLOS}/Trajectory_<T>/Case_<N>/``: ``A<id>.csv``
+holds the ranges to one anchor (anchor position in the anchor frame) and
+``trajectory.csv`` the RTK ground truth in its own frame.  Each range is joined
+to the trajectory by linear interpolation at its ``field.stamp``; ranges outside
+the trajectory's time span, or inside a trajectory gap longer than
+``max_gap_s``, are skipped and counted.  The RTK frame is mapped to the anchor
+frame by a rigid transform fitted per session (:func:`fit_trajectory_frame`):
+yaw about z, translation in x, y, z, with or without a mirror of y, chosen by
+the robust (soft-L1) range residual.  On the shared copy the fit gives no
+mirror, a yaw of about -1 degree, about 0.1 m of horizontal offset and about
+1 m of height offset (the RTK z starts at 0, the tag rides about 1 m higher),
+with a median absolute range residual near 0.1 m.  The fitted parameters are
+returned in ``counts["frames"]``.  Caveat: because the frame is fitted to the
+measured ranges, a range offset common to all anchors is partly absorbed into
+the fitted translation (mostly ``tz_m``); residual analysis on these rows sees
+less constant bias than the static files show.  Ranges sharing one ranging cycle (stamps
+less than ``epoch_gap_s`` apart, each anchor once) share an ``epoch``.
 """
 
 from __future__ import annotations
@@ -45,6 +64,7 @@ import csv
 import math
 import os
 import re
+import sys
 from pathlib import Path
 from typing import Literal
 
@@ -54,9 +74,17 @@ import pandas as pd
 from ...errors import ConfigError, DataValidationError
 from ...paths import data_root
 from ..schema import validated_table
-from .csv_map import ImportResult
+from .csv_map import _numeric
+from .result import ImportResult
 
-__all__ = ["read_hanyang2025_static", "STATIC_COLUMNS", "TAG_HEIGHT_M", "DEVICE"]
+__all__ = [
+    "read_hanyang2025_static",
+    "read_hanyang2025_dynamic",
+    "fit_trajectory_frame",
+    "STATIC_COLUMNS",
+    "TAG_HEIGHT_M",
+    "DEVICE",
+]
 
 DATASET = "hanyang2025"
 DEVICE = "dw1000"
@@ -87,7 +115,14 @@ STATIC_COLUMNS: tuple[str, ...] = (
     "poll_rx_ts",
     "anchor_id",
 )
-_CONTRACT_FIELDS = {"timestamp", "Distance", "RSSI(dBm)", "RSSI_fp(dBm)", "Standard Noise", "anchor_id"}
+_CONTRACT_FIELDS = {
+    "timestamp",
+    "Distance",
+    "RSSI(dBm)",
+    "RSSI_fp(dBm)",
+    "Standard Noise",
+    "anchor_id",
+}
 #: fields kept as native diagnostics, under their names in the file
 DIAG_FIELDS: tuple[str, ...] = tuple(c for c in STATIC_COLUMNS if c not in _CONTRACT_FIELDS)
 
@@ -161,7 +196,9 @@ def _read_static_file(path: Path, errors: str, counts: dict) -> pd.DataFrame | N
             if errors == "skip":
                 skipped["non_numeric_field"] = skipped.get("non_numeric_field", 0) + 1
                 continue
-            bad = next(c for c, p in zip(STATIC_COLUMNS, pos, strict=True) if not _finite(fields[p]))
+            bad = next(
+                c for c, p in zip(STATIC_COLUMNS, pos, strict=True) if not _finite(fields[p])
+            )
             raise DataValidationError(
                 f"{path}, line {lineno}: field {bad!r} is {fields[header.index(bad)][:40]!r}, "
                 "not a finite number (pass errors='skip' to count and skip such lines)"
@@ -218,6 +255,7 @@ def read_hanyang2025_static(
     root: str | os.PathLike | None = None,
     *,
     errors: Literal["raise", "skip"] = "raise",
+    progress: bool = False,
 ) -> ImportResult:
     """Read every static measurement file of the Hanyang 2025 dataset.
 
@@ -231,6 +269,8 @@ def read_hanyang2025_static(
         What to do with a corrupted line (wrong number of fields, a field
         that is not a finite number): raise, or skip it and count it in
         ``counts["skipped"]``.
+    progress : bool, default False
+        Print one line per folder (height) to stderr.
 
     Returns
     -------
@@ -263,10 +303,255 @@ def read_hanyang2025_static(
         "summary_lines_dropped": 0,
         "skipped": {},
     }
-    frames = [f for p in files if (f := _read_static_file(p, errors, counts)) is not None]
+    frames = []
+    for i, path in enumerate(files):
+        if progress and (i == 0 or path.parent != files[i - 1].parent):
+            print(f"hanyang2025: {path.parent.relative_to(static)}", file=sys.stderr)
+        frame = _read_static_file(path, errors, counts)
+        if frame is not None:
+            frames.append(frame)
     if not frames:
         raise DataValidationError(f"{static}: every file holds only a header; no measurements")
     frame = pd.concat(frames, ignore_index=True)
     counts["rows"] = len(frame)
     validated_table(frame, source=str(static))
+    return ImportResult(frame=frame, counts=counts)
+
+
+# ---- dynamic runs --------------------------------------------------------------
+_RANGE_COLUMNS = ("field.stamp", "field.id", "field.x", "field.y", "field.z")
+_RANGE_VALUES = ("field.distanceFromTag", "field.rssi", "field.rssi_fp")
+_TRAJ_COLUMNS = ("timestamp", "x", "y", "z")
+_ANCHOR_FILE_RE = re.compile(r"^A\d+\.csv$")
+
+
+def _apply_frame(points: np.ndarray, yaw_rad: float, t: np.ndarray, mirror: bool) -> np.ndarray:
+    x, y, z = points[:, 0], points[:, 1] * (-1.0 if mirror else 1.0), points[:, 2]
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.column_stack([c * x - s * y + t[0], s * x + c * y + t[1], z + t[2]])
+
+
+def fit_trajectory_frame(
+    traj_xyz_m: np.ndarray,
+    anchor_xyz_m: np.ndarray,
+    measured_distance_m: np.ndarray,
+    *,
+    f_scale_m: float = 0.3,
+) -> dict[str, float | bool]:
+    """Fit the rigid transform from the trajectory frame to the anchor frame.
+
+    Model: ``tag = Rz(yaw) @ diag(1, +-1, 1) @ p + t`` for each trajectory point
+    ``p``; the parameters minimise the soft-L1 loss (scale ``f_scale_m``) of
+    ``|tag - anchor| - measured``, so NLOS outliers pull little.  Both mirror
+    choices are fitted and the one with the lower cost is kept.
+
+    Parameters
+    ----------
+    traj_xyz_m : ndarray of shape (n, 3)
+        Trajectory positions at the range times, metres, trajectory frame.
+    anchor_xyz_m : ndarray of shape (n, 3)
+        Anchor positions, metres, anchor frame.
+    measured_distance_m : ndarray of shape (n,)
+        Measured ranges, metres.
+    f_scale_m : float, default 0.3
+        Residual scale of the robust loss, metres.
+
+    Returns
+    -------
+    dict
+        ``yaw_rad``, ``tx_m``, ``ty_m``, ``tz_m``, ``mirror_y`` and
+        ``median_abs_residual_m``.
+    """
+    from scipy.optimize import least_squares
+
+    def residual(p: np.ndarray, mirror: bool) -> np.ndarray:
+        tag = _apply_frame(traj_xyz_m, p[0], p[1:], mirror)
+        return np.linalg.norm(tag - anchor_xyz_m, axis=1) - measured_distance_m
+
+    best = None
+    for mirror in (False, True):
+        sol = least_squares(
+            residual, np.zeros(4), args=(mirror,), loss="soft_l1", f_scale=f_scale_m
+        )
+        if best is None or sol.cost < best[0].cost:
+            best = (sol, mirror)
+    sol, mirror = best
+    return {
+        "yaw_rad": float(sol.x[0]),
+        "tx_m": float(sol.x[1]),
+        "ty_m": float(sol.x[2]),
+        "tz_m": float(sol.x[3]),
+        "mirror_y": bool(mirror),
+        "median_abs_residual_m": float(np.median(np.abs(sol.fun))),
+    }
+
+
+def _read_numeric_csv(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
+    try:
+        raw = pd.read_csv(path, dtype=str, keep_default_na=False, na_values=[""])
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise DataValidationError(f"{path}: cannot parse as CSV ({exc})") from None
+    missing = [c for c in columns if c not in raw.columns]
+    if missing:
+        raise DataValidationError(
+            f"{path}, line 1: header lacks column{'s' if len(missing) > 1 else ''} "
+            f"{', '.join(map(repr, missing))}"
+        )
+    out = {}
+    for c in columns:
+        v = _numeric(raw[c], path, c)
+        if np.isnan(v).any():
+            i = int(np.argmax(np.isnan(v)))
+            raise DataValidationError(f"{path}: column {c!r}, line {i + 2}: empty value")
+        out[c] = v
+    return out
+
+
+def _read_dynamic_case(
+    case: Path, rel: str, max_gap_s: float, epoch_gap_s: float, counts: dict
+) -> pd.DataFrame:
+    condition, los = _CONDITIONS[rel.split("/")[0]]
+    traj_path = case / "trajectory.csv"
+    if not traj_path.is_file():
+        raise DataValidationError(f"{case}: no trajectory.csv, so the ranges have no ground truth")
+    tr = _read_numeric_csv(traj_path, _TRAJ_COLUMNS)
+    order = np.argsort(tr["timestamp"], kind="stable")
+    tt = tr["timestamp"][order] / 1e9
+    txyz = np.column_stack([tr[c][order] for c in "xyz"])
+    files = sorted(p for p in case.glob("A*.csv") if _ANCHOR_FILE_RE.match(p.name))
+    if not files:
+        raise DataValidationError(f"{case}: no A<id>.csv range files")
+    parts = [_read_numeric_csv(p, _RANGE_COLUMNS + _RANGE_VALUES) for p in files]
+    r = {c: np.concatenate([p[c] for p in parts]) for c in _RANGE_COLUMNS + _RANGE_VALUES}
+    counts["ranges"] += len(r["field.stamp"])
+    t = r["field.stamp"] / 1e9
+    skipped = counts["skipped"]
+    k = np.searchsorted(tt, t)
+    outside = (t < tt[0]) | (t > tt[-1])
+    kk = np.clip(k, 1, len(tt) - 1)
+    gap = ~outside & (tt[kk] - tt[kk - 1] > max_gap_s)
+    for reason, mask in (("outside_trajectory", outside), ("trajectory_gap", gap)):
+        if mask.any():
+            skipped[reason] = skipped.get(reason, 0) + int(mask.sum())
+    keep = ~(outside | gap)
+    r = {c: v[keep] for c, v in r.items()}
+    t = t[keep]
+    order = np.lexsort((r["field.id"], t))
+    r = {c: v[order] for c, v in r.items()}
+    t = t[order]
+    p = np.column_stack([np.interp(t, tt, txyz[:, j]) for j in range(3)])
+    anchors = np.column_stack([r["field.x"], r["field.y"], r["field.z"]])
+    frame_fit = fit_trajectory_frame(p, anchors, r["field.distanceFromTag"])
+    counts["frames"][rel] = frame_fit
+    tag = _apply_frame(
+        p,
+        frame_fit["yaw_rad"],
+        np.array([frame_fit["tx_m"], frame_fit["ty_m"], frame_fit["tz_m"]]),
+        frame_fit["mirror_y"],
+    )
+    ids = np.array([_id(v) for v in r["field.id"]], dtype=object)
+    power = {}
+    for c in ("field.rssi", "field.rssi_fp"):
+        bad = ~np.isfinite(r[c])  # the logger writes -inf for a failed level reading
+        counts["power_not_finite"] += int(bad.sum())
+        power[c] = np.where(bad, np.nan, r[c]).astype(np.float32)
+    # a new epoch when the stamps jump or an anchor repeats within the cycle
+    epoch = np.zeros(len(t), dtype=np.int64)
+    seen: set = set()
+    for i in range(1, len(t)):
+        new = t[i] - t[i - 1] > epoch_gap_s or ids[i] in seen
+        if new:
+            seen = set()
+        seen.add(ids[i])
+        epoch[i] = epoch[i - 1] + new
+    return pd.DataFrame(
+        {
+            "dataset": DATASET,
+            "session": f"dynamic/{rel}",
+            "epoch": epoch,
+            "time_s": t,
+            "device": DEVICE,
+            "anchor_id": ids,
+            "anchor_x_m": anchors[:, 0],
+            "anchor_y_m": anchors[:, 1],
+            "anchor_z_m": anchors[:, 2],
+            "measured_distance_m": r["field.distanceFromTag"],
+            "tag_x_m": tag[:, 0],
+            "tag_y_m": tag[:, 1],
+            "tag_z_m": tag[:, 2],
+            "true_distance_m": np.linalg.norm(tag - anchors, axis=1),
+            "los": los,
+            "condition": condition,
+            "rx_power_dbm": power["field.rssi"],
+            "fp_power_dbm": power["field.rssi_fp"],
+        }
+    )
+
+
+def read_hanyang2025_dynamic(
+    root: str | os.PathLike | None = None,
+    *,
+    max_gap_s: float = 0.5,
+    epoch_gap_s: float = 0.03,
+    progress: bool = False,
+) -> ImportResult:
+    """Read the dynamic runs, with ground truth from the RTK trajectory.
+
+    Parameters
+    ----------
+    root : str or path-like, optional
+        The dataset folder (holding ``Dynamic_measurements/``) or the
+        ``Dynamic_measurements`` folder itself.  Default:
+        ``uwbml.paths.data_root() / "hanyang2025"``.
+    max_gap_s : float, default 0.5
+        Ranges that fall between two trajectory samples further apart than
+        this (seconds) are skipped (``skipped["trajectory_gap"]``).
+    epoch_gap_s : float, default 0.03
+        Ranges less than this apart (seconds) belong to one ranging cycle.
+    progress : bool, default False
+        Print one line per session to stderr.
+
+    Returns
+    -------
+    ImportResult
+        ``frame``: one row per range joined to the trajectory; ``counts``:
+        ``sessions``, ``ranges`` (read), ``rows`` (kept),
+        ``power_not_finite`` (RSSI values of -inf stored as null), ``skipped``
+        ({reason: ranges}) and ``frames`` ({session: fitted transform, see
+        :func:`fit_trajectory_frame`}).
+
+    Raises
+    ------
+    ConfigError
+        No ``{LOS,NLOS}/Trajectory_*/Case_*`` folder under ``root``.
+    DataValidationError
+        A case without ``trajectory.csv`` or range files, a missing column or
+        a non-numeric field (the message names the file, column and line).
+    """
+    base = Path(root) if root is not None else data_root() / DATASET
+    dyn = base / "Dynamic_measurements" if (base / "Dynamic_measurements").is_dir() else base
+    cases = sorted(p for c in _CONDITIONS for p in (dyn / c).glob("Trajectory_*/Case_*"))
+    cases = [p for p in cases if p.is_dir()]
+    if not cases:
+        raise ConfigError(
+            f"{base}: no Dynamic_measurements/{{LOS,NLOS}}/Trajectory_*/Case_* folders; pass the "
+            "hanyang2025 dataset folder (the one holding CARD.md) as root"
+        )
+    counts: dict = {
+        "sessions": len(cases),
+        "ranges": 0,
+        "rows": 0,
+        "power_not_finite": 0,
+        "skipped": {},
+        "frames": {},
+    }
+    frames = []
+    for case in cases:
+        rel = case.relative_to(dyn).as_posix()
+        if progress:
+            print(f"hanyang2025: {rel}", file=sys.stderr)
+        frames.append(_read_dynamic_case(case, rel, max_gap_s, epoch_gap_s, counts))
+    frame = pd.concat(frames, ignore_index=True)
+    counts["rows"] = len(frame)
+    validated_table(frame, source=str(dyn))
     return ImportResult(frame=frame, counts=counts)

@@ -59,7 +59,6 @@ from __future__ import annotations
 
 import re
 import sys
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +66,7 @@ import pandas as pd
 
 from ...errors import DataValidationError
 from ...paths import data_root
+from .result import ImportResult
 
 __all__ = ["DATASET", "ImportResult", "read_kolakowski2018"]
 
@@ -104,24 +104,6 @@ _IGNORED = (
     "Rb ",
 )
 _IGNORED_RE = re.compile(r"^([0-9A-Fa-f]{2} ){1,2}(Rx time\(un\)|Tx time) = ")
-
-
-@dataclass(frozen=True)
-class ImportResult:
-    """What an importer returns.
-
-    Attributes
-    ----------
-    frame : pandas.DataFrame
-        Data-contract rows (one per range).
-    counts : dict
-        ``files``, ``lines``, ``cir_blocks`` (all accumulator dumps), ``ranges``,
-        ``rows``, ``rows_with_cir``, ``ranges_without_cir``, ``ranges_without_label``,
-        ``level_not_finite`` and ``skipped`` (reason -> number of items not used).
-    """
-
-    frame: pd.DataFrame
-    counts: dict = field(default_factory=dict)
 
 
 class _Log:

@@ -1,0 +1,141 @@
+"""Tests of the generic CSV importer with a YAML column map."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from uwbml.errors import ConfigError, DataValidationError
+from uwbml.io import validate_table
+from uwbml.io.importers.csv_map import SPEED_OF_LIGHT_M_S, load_column_map, read_csv_mapped
+from uwbml.paths import config_dir
+
+EXAMPLE_MAP = config_dir("importers") / "example_csv_map.yaml"
+CSV = """t_ms,run,seq,node,ax_cm,ay_cm,az_cm,range_mm,truth_mm,rssi,fp_rssi,los,rxpacc
+0,r1,0,A1,0,0,150,2500,2480,-80.5,-82.0,true,1000
+50,r1,0,A2,500,0,150,3200,,-85.0,-90.0,nlos,990
+100,r1,1,A1,0,0,150,2510,2480,-80.4,-81.9,1,
+"""
+
+
+def _csv(tmp_path: Path, text: str = CSV) -> Path:
+    path = tmp_path / "log.csv"
+    path.write_text(text)
+    return path
+
+
+def _base_map() -> dict:
+    return yaml.safe_load(EXAMPLE_MAP.read_text())
+
+
+def test_example_map_converts_units(tmp_path: Path) -> None:
+    res = read_csv_mapped(_csv(tmp_path), EXAMPLE_MAP)
+    df = res.frame
+    validate_table(df, source="test")
+    assert res.counts == {"rows": 3, "skipped": {}}
+    np.testing.assert_allclose(df.time_s, [0.0, 0.05, 0.1])
+    np.testing.assert_allclose(df.anchor_x_m, [0.0, 5.0, 0.0])
+    np.testing.assert_allclose(df.anchor_z_m, 1.5)
+    np.testing.assert_allclose(df.measured_distance_m, [2.5, 3.2, 2.51])
+    assert np.isnan(df.true_distance_m.iloc[1])  # empty cell -> unknown
+    assert df.los.tolist() == [True, False, True]
+    assert df.epoch.tolist() == [0, 0, 1] and df.epoch.dtype == np.int64
+    assert df.dataset.unique().tolist() == ["mylab2026"] and (df.tag_id == "T1").all()
+    assert df.diag.iloc[0] == {"RXPACC": 1000.0} and df.diag.iloc[2] == {}
+
+
+def test_inline_map_power_and_time_of_flight(tmp_path: Path) -> None:
+    path = _csv(tmp_path, "tof_ns,p_mw,a\n10,1,A\n20,0.01,B\n")
+    m = {
+        "dataset": "x",
+        "session": "s",
+        "epoch": 0,
+        "time_s": 0.0,
+        "device": "dw1000",
+        "anchor_id": {"column": "a"},
+        "anchor_x_m": 0.0,
+        "anchor_y_m": 0.0,
+        "anchor_z_m": None,
+        "measured_distance_m": {"column": "tof_ns", "unit": "ns"},
+        "rx_power_dbm": {"column": "p_mw", "unit": "mW"},
+    }
+    df = read_csv_mapped(path, m).frame
+    np.testing.assert_allclose(
+        df.measured_distance_m, [10e-9 * SPEED_OF_LIGHT_M_S, 20e-9 * SPEED_OF_LIGHT_M_S]
+    )
+    np.testing.assert_allclose(df.rx_power_dbm, [0.0, -20.0], atol=1e-9)
+    assert df.anchor_z_m.isna().all()
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        (
+            {"measured_dist_m": {"column": "range_mm"}},
+            "'measured_dist_m' is not a data-contract column; did you mean 'measured_distance_m'",
+        ),
+        (
+            {"measured_distance_m": {"column": "range_mm", "unit": "furlong"}},
+            "unknown unit 'furlong'; expected one of m, cm",
+        ),
+        (
+            {"rx_power_dbm": {"column": "rssi", "unit": "cm"}},
+            "unknown unit 'cm'; expected one of dBm",
+        ),
+        ({"anchor_id": {"column": "node", "unit": "m"}}, "'anchor_id' takes no unit"),
+        ({"anchor_id": {"col": "node"}}, r"expected \{column: NAME\[, unit: UNIT\]\}"),
+        ({"diag": 3}, "'diag' must be a list"),
+        ({"cir_re": {"column": "x"}}, "cannot come from one CSV cell"),
+    ],
+)
+def test_bad_map_raises(tmp_path: Path, change: dict, match: str) -> None:
+    m = {**_base_map(), **change}
+    with pytest.raises(ConfigError, match=match):
+        read_csv_mapped(_csv(tmp_path), m)
+
+
+def test_missing_required_and_missing_source_column(tmp_path: Path) -> None:
+    m = _base_map()
+    del m["session"]
+    with pytest.raises(ConfigError, match="required contract column 'session' not mapped"):
+        load_column_map(m)
+    m = {**_base_map(), "session": {"column": "run_id"}}
+    with pytest.raises(ConfigError, match=r"log\.csv: the column map names CSV column 'run_id'"):
+        read_csv_mapped(_csv(tmp_path), m)
+    with pytest.raises(ConfigError, match="cannot read column map"):
+        load_column_map(tmp_path / "nope.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("- a\n- b\n")
+    with pytest.raises(ConfigError, match=r"must be a mapping \{contract_column: spec\}, got list"):
+        load_column_map(bad)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "match"),
+    [
+        (
+            "2500,2480",
+            "2.5k,2480",
+            r"log\.csv: column 'range_mm', line 2: value '2.5k' is not a number",
+        ),
+        ("r1,1,A1", "r1,1.5,A1", r"column 'seq', line 4: value '1.5' is not an integer"),
+        ("nlos,990", "maybe,990", r"column 'los', line 3: value 'maybe' is not a boolean"),
+        (",-85.0", ",abc", r"column 'rssi', line 3: value 'abc' is not a number"),
+    ],
+)
+def test_bad_value_raises(tmp_path: Path, old: str, new: str, match: str) -> None:
+    with pytest.raises(DataValidationError, match=match):
+        read_csv_mapped(_csv(tmp_path, CSV.replace(old, new, 1)), EXAMPLE_MAP)
+
+
+def test_contract_violation_names_file(tmp_path: Path) -> None:
+    with pytest.raises(
+        DataValidationError,
+        match=r"log\.csv: column 'measured_distance_m', row 0: distance -2.5 m is negative",
+    ):
+        read_csv_mapped(_csv(tmp_path, CSV.replace("2500,2480", "-2500,2480", 1)), EXAMPLE_MAP)
+    with pytest.raises(DataValidationError, match="file not found"):
+        read_csv_mapped(tmp_path / "missing.csv", EXAMPLE_MAP)
