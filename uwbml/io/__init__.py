@@ -6,6 +6,7 @@ files and shards; :mod:`uwbml.io.testing` builds small valid tables for tests.
 
 from __future__ import annotations
 
+from .derived import DERIVED_COLUMNS, derived_columns, range_error_m
 from .parquet import (
     MANIFEST_NAME,
     ROW_GROUP_SIZE,
@@ -34,6 +35,9 @@ from .schema import (
 )
 
 __all__ = [
+    "DERIVED_COLUMNS",
+    "derived_columns",
+    "range_error_m",
     "CONDITIONS",
     "CONTRACT_VERSION",
     "EXTRA_PREFIXES",
