@@ -1,0 +1,181 @@
+"""Tests of uwbml.diagnosis.structure: ranking covariates that explain the residual."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+from sklearn.model_selection import KFold
+
+from uwbml.diagnosis import rank_covariates
+from uwbml.diagnosis.structure import MIN_R2, _codes, _oos_r2
+from uwbml.paths import data_root
+
+NOISE_STD_M = 0.05
+ANCHOR_OFFSET_M = {"A0": 0.15, "A1": -0.15, "A2": 0.05, "A3": -0.05}
+N_SESSIONS = 12
+ROWS_PER_SESSION = 400
+SESSION_OFFSET_STD_M = 0.3
+
+
+def _synthetic(seed: int = 7, *, session_offset: bool = False) -> pd.DataFrame:
+    """Residual = level-dependent bias(rx_power_dbm) + anchor offset + noise.
+
+    The level bias spans +-0.2 m (a dip around -85 dBm), the anchor offsets +-0.15 m
+    and the white noise 0.05 m, so each true covariate alone carries ~30-60 % of the
+    residual variance while the noise covariates carry none.
+    """
+    rng = np.random.default_rng(seed)
+    n = N_SESSIONS * ROWS_PER_SESSION
+    session = np.repeat([f"s{i:02d}" for i in range(N_SESSIONS)], ROWS_PER_SESSION)
+    anchor = rng.choice(list(ANCHOR_OFFSET_M), size=n)
+    rx = rng.uniform(-100.0, -70.0, size=n)
+    true = rng.uniform(1.0, 30.0, size=n)
+    err = (
+        0.2 * np.cos(2 * np.pi * (rx + 85.0) / 30.0)
+        + pd.Series(anchor).map(ANCHOR_OFFSET_M).to_numpy()
+    )
+    err += rng.normal(0.0, NOISE_STD_M, size=n)
+    if session_offset:
+        err += np.repeat(rng.normal(0.0, SESSION_OFFSET_STD_M, N_SESSIONS), ROWS_PER_SESSION)
+    return pd.DataFrame(
+        {
+            "session": session,
+            "anchor_id": anchor,
+            "true_distance_m": true,
+            "measured_distance_m": true + err,
+            "rx_power_dbm": rx,
+            "noise_num": rng.normal(size=n),
+            "noise_cat": rng.choice(list("abcdefgh"), size=n),
+            "row_index": np.arange(n, dtype=float),
+        }
+    )
+
+
+def test_true_covariates_rank_top_and_noise_does_not_explain():
+    out = rank_covariates(_synthetic(), rng=0)
+    assert list(out.columns) == [
+        "covariate", "kind", "r2_oos", "null_mean", "null_p95", "p_value", "n_rows", "explains"
+    ]  # fmt: skip
+    assert set(out["covariate"].iloc[:2]) == {"rx_power_dbm", "anchor_id"}
+    flagged = out.set_index("covariate")
+    assert flagged.loc["rx_power_dbm", "explains"] and flagged.loc["anchor_id", "explains"]
+    assert flagged.loc["rx_power_dbm", "kind"] == "numeric"
+    assert flagged.loc["anchor_id", "kind"] == "categorical"
+    # analytic shares: var(level bias) = 0.02, var(anchor) = 0.0125, noise 0.0025;
+    # total 0.035 -> 0.57 and 0.36.  +-0.1 covers binning loss and sampling error.
+    assert flagged.loc["rx_power_dbm", "r2_oos"] == pytest.approx(0.57, abs=0.1)
+    assert flagged.loc["anchor_id", "r2_oos"] == pytest.approx(0.36, abs=0.1)
+    for noise in ("noise_num", "noise_cat", "true_distance_m", "row_index", "session"):
+        assert not flagged.loc[noise, "explains"], noise
+        assert flagged.loc[noise, "r2_oos"] < MIN_R2, noise
+    assert flagged.loc["rx_power_dbm", "p_value"] == 0.0
+    assert out["r2_oos"].is_monotonic_decreasing
+    assert out.attrs["groups"] == "session"
+    assert "measured_distance_m" in out.attrs["excluded"]
+    assert "range_error_m" not in set(out["covariate"])
+
+
+def test_deterministic_for_fixed_rng_and_subsample():
+    df = _synthetic()
+    a = rank_covariates(df, rng=3, max_rows=1500, n_permutations=5)
+    b = rank_covariates(df, rng=3, max_rows=1500, n_permutations=5)
+    pd.testing.assert_frame_equal(a, b)
+    assert a.attrs["n_rows"] == 1500
+
+
+def test_row_identifier_does_not_explain_under_group_cv():
+    # a strong per-session offset: a row index tells sessions apart, so under
+    # random-row CV it would "explain" the offset; grouped by session it cannot
+    df = _synthetic(session_offset=True)
+    out = rank_covariates(df, rng=0).set_index("covariate")
+    assert not out.loc["row_index", "explains"]
+    assert out.loc["row_index", "r2_oos"] < MIN_R2
+
+    # the same binned model under plain random KFold (what must not be used) is fooled
+    y = df["measured_distance_m"].to_numpy() - df["true_distance_m"].to_numpy()
+    folds = []
+    for tr, te in KFold(5, shuffle=True, random_state=0).split(y):
+        train = np.zeros(len(y), dtype=bool)
+        train[tr] = True
+        folds.append((train, te))
+    codes = [_codes(df["row_index"], "numeric", train) for train, _ in folds]
+    assert _oos_r2(codes, y, folds, None) > 0.3
+
+
+def test_single_session_falls_back_to_tag_geometry():
+    rng = np.random.default_rng(1)
+    n = 2000
+    tag_z = rng.choice([0.5, 1.0, 1.5, 2.0, 2.5], size=n)
+    tag_x = rng.choice(np.arange(10.0), size=n)
+    true = np.hypot(tag_x - 0.0, 3.0)
+    err = 0.3 * (tag_z - 1.5) + rng.normal(0, NOISE_STD_M, n)
+    df = pd.DataFrame(
+        {
+            "session": "only",
+            "anchor_id": "A0",
+            "anchor_x_m": 0.0,
+            "anchor_y_m": 3.0,
+            "anchor_z_m": 1.0,
+            "tag_x_m": tag_x,
+            "tag_y_m": 0.0,
+            "tag_z_m": tag_z,
+            "true_distance_m": true,
+            "measured_distance_m": true + err,
+        }
+    )
+    out = rank_covariates(df, n_permutations=5)
+    assert out.attrs["groups"] == "tag geometry"
+    assert out["covariate"].iloc[0] in {"tag_z_m", "height_diff_m", "elevation_deg"}
+    assert out["explains"].iloc[0]
+
+
+def test_missing_residual_raises():
+    df = _synthetic().drop(columns="measured_distance_m")
+    with pytest.raises(ValueError, match="residual column 'range_error_m' is not in the frame"):
+        rank_covariates(df)
+
+
+def test_all_nan_residual_raises():
+    df = _synthetic().assign(true_distance_m=np.nan)
+    with pytest.raises(ValueError, match="is all NaN"):
+        rank_covariates(df)
+
+
+def test_fewer_than_two_groups_raises():
+    df = pd.DataFrame(
+        {
+            "session": "one",
+            "anchor_id": "A0",
+            "true_distance_m": 5.0,
+            "measured_distance_m": 5.0 + np.random.default_rng(0).normal(0, 0.1, 50),
+            "rx_power_dbm": np.linspace(-90, -80, 50),
+        }
+    )
+    with pytest.raises(ValueError, match="at least 2 cross-validation groups"):
+        rank_covariates(df)
+
+
+def test_bad_parameters_raise():
+    with pytest.raises(ValueError, match="n_splits >= 2"):
+        rank_covariates(_synthetic(), n_splits=1)
+
+
+# ---- the published Kolakowski 2018 data -------------------------------------------
+def test_kolakowski2018_smoke():
+    root = data_root(required=False)
+    if root is None or not (root / "kolakowski2018").is_dir():
+        pytest.skip("no Kolakowski 2018 data in the data root (set UWBML_DATA)")
+    from uwbml.io.importers import read_kolakowski2018
+
+    start = time.perf_counter()
+    df = read_kolakowski2018().frame
+    out = rank_covariates(df, max_rows=2000, n_permutations=10, rng=0)
+    assert time.perf_counter() - start < 20.0
+    top3 = set(out["covariate"].iloc[:3])
+    assert top3 & {"condition", "power_diff_db"}, out.head()
+    assert out["explains"].iloc[0]
+    # the DW1000 logs carry copies of the measured range; they must not be candidates
+    assert {"diag.Dist", "diag.DistScal", "diag.ToF"} <= set(out.attrs["excluded"])

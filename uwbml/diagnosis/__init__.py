@@ -1,0 +1,12 @@
+"""The diagnosis layer: find, trace and add the structure left in ranging residuals.
+
+:mod:`uwbml.diagnosis.structure` ranks candidate covariates by how much of the
+residual each explains out of sample, against a permutation null (issue 3,
+section 2 step 1).
+"""
+
+from __future__ import annotations
+
+from .structure import candidate_covariates, cv_groups, rank_covariates
+
+__all__ = ["candidate_covariates", "cv_groups", "rank_covariates"]
