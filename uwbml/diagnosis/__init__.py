@@ -10,3 +10,7 @@ from __future__ import annotations
 from .structure import candidate_covariates, cv_groups, rank_covariates
 
 __all__ = ["candidate_covariates", "cv_groups", "rank_covariates"]
+
+from .attribution import EffectFit, fit_best_effect  # noqa: E402
+
+__all__ += ["EffectFit", "fit_best_effect"]
