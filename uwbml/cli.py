@@ -59,6 +59,26 @@ def _cmd_import(args) -> int:
     return 0
 
 
+def _cmd_diagnose(args) -> int:
+    from .diagnosis import diagnose, write_diagnosis_report
+    from .io import read_dataset, read_parquet
+
+    src = Path(args.data)
+    if not src.exists():
+        raise ConfigError(f"diagnose: no such file or directory: {src}")
+    df = read_dataset(src) if src.is_dir() else read_parquet(src)
+    try:
+        rep = diagnose(df, max_steps=args.max_steps, groups=args.groups, rng=args.seed)
+    except ValueError as exc:
+        raise UwbmlError(f"{src}: {exc}") from None
+    path = write_diagnosis_report(rep, args.out, df=df)
+    summary = {"report": str(path), "n_rows": rep["n_rows"], "excluded_rows": rep["excluded_rows"],
+               "baseline_rmse_m": rep["baseline"]["rmse_m"], "final_rmse_m": rep["final"]["rmse_m"],
+               "effects": [s["effect"] for s in rep["steps"]]}
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
 def _cmd_devices(args) -> int:
     from .devices import get_device, list_devices
 
@@ -97,6 +117,14 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--map", help="csv only: YAML column map onto the data contract")
     m.add_argument("--quiet", action="store_true")
     m.set_defaults(func=_cmd_import)
+
+    g = sub.add_parser("diagnose", help="find, trace and add the effects behind measured range errors")
+    g.add_argument("data", help="contract parquet file or shard directory (measurements with ground truth)")
+    g.add_argument("--out", required=True, help="report directory (report.json, report.md, figures/)")
+    g.add_argument("--max-steps", type=int, default=5, help="most effects added (default 5)")
+    g.add_argument("--groups", default=None, help="CV group column (default: session, else tag geometry)")
+    g.add_argument("--seed", type=int, default=0)
+    g.set_defaults(func=_cmd_diagnose)
 
     v = sub.add_parser("devices", help="list the device profiles")
     v.set_defaults(func=_cmd_devices)

@@ -14,3 +14,8 @@ __all__ = ["candidate_covariates", "cv_groups", "rank_covariates"]
 from .attribution import EffectFit, fit_best_effect  # noqa: E402
 
 __all__ += ["EffectFit", "fit_best_effect"]
+
+from .loop import diagnose, model_effects  # noqa: E402
+from .report import write_diagnosis_report  # noqa: E402
+
+__all__ += ["diagnose", "model_effects", "write_diagnosis_report"]

@@ -1,0 +1,145 @@
+"""diagnose: the closed loop on synthetic frames with an undeclared injected effect.
+
+Frames: 4 anchors, 5 sessions x 40 tag positions x 4 anchors = 800 rows,
+Gaussian noise sigma = 2 cm, fixed seeds.  The diagnosis is not told which
+effect was injected; it must name it (or its covariate) in the first step and
+bring the out-of-sample RMSE to within 1.2x the noise floor (library effects).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from uwbml.cli import main
+from uwbml.diagnosis import diagnose, write_diagnosis_report
+
+NOISE = 0.02
+ANCHORS = {"A0": (0.0, 0.0, 2.0), "A1": (12.0, 0.0, 1.5), "A2": (12.0, 12.0, 2.5), "A3": (0.0, 12.0, 1.8)}
+KEYS = {"n_rows", "target", "baseline", "steps", "final", "remaining_structure", "excluded_rows", "model_effects"}
+STEP_KEYS = {"effect", "covariates", "params", "explained", "rmse_m", "mae_m", "p95_abs_m"}
+
+
+def frame(seed: int = 0, n_sessions: int = 5, n_tags: int = 40, anchors=ANCHORS) -> pd.DataFrame:
+    g = np.random.default_rng(seed)
+    rows = []
+    for s in range(n_sessions):
+        for k in range(n_tags):
+            tx, ty, tz = g.uniform(2, 10), g.uniform(2, 10), g.uniform(0.5, 1.5)
+            t = k * 5.0 + g.uniform(0, 1)
+            for a, (ax, ay, az) in anchors.items():
+                rows.append(
+                    dict(session=f"s{s}", time_s=1000.0 * s + t, anchor_id=a, tag_id=f"T{k % 3}",
+                         device="dw1000", condition="los", anchor_x_m=ax, anchor_y_m=ay, anchor_z_m=az,
+                         tag_x_m=tx, tag_y_m=ty, tag_z_m=tz, rx_power_dbm=g.uniform(-100, -70),
+                         humidity_pct=g.uniform(20, 80))
+                )
+    df = pd.DataFrame(rows)
+    d = np.sqrt((df.tag_x_m - df.anchor_x_m) ** 2 + (df.tag_y_m - df.anchor_y_m) ** 2 + (df.tag_z_m - df.anchor_z_m) ** 2)
+    df["true_distance_m"] = d
+    df["measured_distance_m"] = d + g.normal(0, NOISE, len(df))
+    return df
+
+
+def inject(df: pd.DataFrame, offset) -> pd.DataFrame:
+    df = df.copy()
+    df["measured_distance_m"] = df["measured_distance_m"] + np.asarray(offset, float)
+    return df
+
+
+def check_library(rep: dict, names: set[str], effects: set[str]) -> dict:
+    assert KEYS <= set(rep)
+    first = rep["steps"][0]
+    assert STEP_KEYS <= set(first)
+    assert first["explained"] == "library"
+    assert first["effect"] in effects or names & {first["top_covariate"], *first["covariates"]}, first
+    assert rep["final"]["rmse_m"] <= 1.2 * NOISE < rep["baseline"]["rmse_m"]
+    json.dumps({k: v for k, v in rep.items() if not k.startswith("_")})
+    return first
+
+
+def test_per_anchor_offset():
+    df = frame(0)
+    inj = {"A0": 0.10, "A1": -0.05, "A2": 0.20, "A3": 0.0}
+    rep = diagnose(inject(df, df.anchor_id.map(inj)))
+    first = check_library(rep, {"anchor_id"}, set())
+    assert (first["effect"], first["covariates"]) == ("constant_offset", ["anchor_id"])
+    me = rep["model_effects"][0]
+    assert me["name"] == "constant_offset" and me["params"]["per_anchor_m"]["A2"] == pytest.approx(0.2, abs=0.01)
+
+
+def test_level_dependent_bias():
+    df = frame(1)
+    bias = 0.25 * np.clip((df.rx_power_dbm.to_numpy() + 85.0) / 15.0, 0, 1) ** 2
+    rep = diagnose(inject(df, bias))
+    first = check_library(rep, {"rx_power_dbm"}, {"level_bias"})
+    assert first["effect"] == "level_bias"
+
+
+def test_linear_time_drift():
+    df = frame(2)
+    rep = diagnose(inject(df, 0.05 + 0.001 * (df.time_s.to_numpy() % 1000.0)))
+    first = check_library(rep, {"time_s"}, {"time_drift"})
+    assert first["effect"] == "time_drift"
+
+
+def test_mislocated_anchor():
+    true = dict(ANCHORS, A2=(12.3, 11.6, 2.5))
+    df = frame(3)
+    ta = np.array([true[a] for a in df.anchor_id])
+    d_true = np.sqrt((df.tag_x_m - ta[:, 0]) ** 2 + (df.tag_y_m - ta[:, 1]) ** 2 + (df.tag_z_m - ta[:, 2]) ** 2)
+    rep = diagnose(inject(df, d_true - df.true_distance_m))
+    check_library(rep, {"anchor_id", "azimuth_deg"}, {"anchor_position"})
+
+
+def test_effect_outside_library_flagged_unexplained():
+    df = frame(4)
+    rep = diagnose(inject(df, 0.15 * np.sin(df.humidity_pct.to_numpy() / 4.0)))
+    first = rep["steps"][0]
+    assert first["explained"] == "unexplained" and first["covariates"] == ["humidity_pct"]
+    assert rep["model_effects"][0]["unmapped"] is True
+    assert rep["final"]["rmse_m"] < 0.7 * rep["baseline"]["rmse_m"]
+
+
+def test_rows_without_truth_excluded_and_counted():
+    df = inject(frame(0), frame(0).anchor_id.map({"A0": 0.1, "A1": 0.0, "A2": -0.1, "A3": 0.05}))
+    df = df.astype({"tag_x_m": float})
+    bad = df.index[:7]
+    df.loc[bad, ["true_distance_m", "tag_x_m", "tag_y_m", "tag_z_m"]] = np.nan
+    rep = diagnose(df, max_steps=1)
+    assert rep["n_rows"] == len(df) - 7
+    assert rep["excluded_rows"]["count"] == 7
+    assert list(rep["excluded_rows"]["reasons"].values()) == [7]
+
+
+def test_constant_covariates_raise():
+    n = 50
+    df = pd.DataFrame({"anchor_id": ["A0"] * n, "tag_id": ["T0"] * n, "session": ["s0"] * n,
+                       "true_distance_m": [5.0] * n, "measured_distance_m": 5.0 + np.random.default_rng(0).normal(0, 0.02, n)})
+    with pytest.raises(ValueError, match="every covariate is constant"):
+        diagnose(df)
+
+
+def test_report_writer_and_cli_round_trip(tmp_path, capsys):
+    from uwbml.io import write_parquet
+
+    df = frame(0, n_sessions=4, n_tags=20).drop(columns=["humidity_pct"])
+    df = inject(df, df.anchor_id.map({"A0": 0.1, "A1": 0.0, "A2": -0.1, "A3": 0.05}))
+    df["dataset"] = "synthetic"
+    df["epoch"] = np.arange(len(df)) // len(ANCHORS)
+    path = tmp_path / "data.parquet"
+    write_parquet(df, path)
+    assert main(["diagnose", str(path), "--out", str(tmp_path / "rep"), "--max-steps", "2"]) == 0
+    rep = json.loads((tmp_path / "rep" / "report.json").read_text())
+    assert KEYS <= set(rep) and rep["target"] == "range_error_m"
+    assert {"rmse_m", "mae_m", "p95_abs_m"} == set(rep["baseline"]) == set(rep["final"])
+    assert all(STEP_KEYS <= set(s) for s in rep["steps"]) and rep["steps"]
+    assert all({"covariate", "score"} <= set(r) for r in rep["remaining_structure"])
+    assert (tmp_path / "rep" / "report.md").read_text().startswith("# Diagnosis report")
+    assert (tmp_path / "rep" / "figures" / "residual_vs_anchor_id_step1.png").exists()
+    assert main(["diagnose", str(tmp_path / "missing.parquet"), "--out", str(tmp_path / "x")]) == 2
+    write_diagnosis_report(diagnose(df, max_steps=0), tmp_path / "r0")
+    assert json.loads((tmp_path / "r0" / "report.json").read_text())["steps"] == []

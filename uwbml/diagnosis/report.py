@@ -1,0 +1,127 @@
+"""Write a :func:`uwbml.diagnosis.loop.diagnose` report: report.json, report.md, figures."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from .attribution import _column
+
+__all__ = ["write_diagnosis_report", "REPORT_KEYS"]
+
+#: keys of report.json (issue 3 shape, then the extras)
+REPORT_KEYS = ("n_rows", "target", "baseline", "steps", "final", "remaining_structure",
+               "excluded_rows", "model_effects", "stop_reason", "cv_groups")
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return [_jsonable(v) for v in x.tolist()]
+    if isinstance(x, (np.bool_, bool)):
+        return bool(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    return x
+
+
+def _fmt(v: Any) -> str:
+    return f"{v:.4f}" if isinstance(v, float) else str(v)
+
+
+def _markdown(rep: dict[str, Any], figures: list[str]) -> str:
+    lines = ["# Diagnosis report", "",
+             f"Rows analysed: {rep['n_rows']} (target `{rep['target']}`, CV groups: {rep.get('cv_groups')}); "
+             f"excluded: {rep.get('excluded_rows', {}).get('count', 0)} "
+             f"{rep.get('excluded_rows', {}).get('reasons', {})}.", "",
+             "All errors are out of sample (group cross-validation).", "",
+             "| step | effect | covariates | explained | RMSE (m) | MAE (m) | P95 abs (m) |",
+             "|---|---|---|---|---|---|---|"]
+    b = rep["baseline"]
+    lines.append(f"| 0 | geometry only | | | {_fmt(b['rmse_m'])} | {_fmt(b['mae_m'])} | {_fmt(b['p95_abs_m'])} |")
+    for k, s in enumerate(rep["steps"], 1):
+        lines.append(f"| {k} | {s['effect']} | {', '.join(s['covariates'])} | {s['explained']} | "
+                     f"{_fmt(s['rmse_m'])} | {_fmt(s['mae_m'])} | {_fmt(s['p95_abs_m'])} |")
+    f = rep["final"]
+    lines += ["", f"Final: RMSE {_fmt(f['rmse_m'])} m, MAE {_fmt(f['mae_m'])} m, P95 {_fmt(f['p95_abs_m'])} m. "
+              f"Stopped: {rep.get('stop_reason', '')}.", "", "## Remaining structure", "",
+              "| covariate | R^2 out of sample | explains |", "|---|---|---|"]
+    for r in rep["remaining_structure"]:
+        lines.append(f"| {r['covariate']} | {_fmt(r['score'])} | {r.get('explains', '')} |")
+    lines += ["", "## Model effects (simulator registry)", ""]
+    for m in rep.get("model_effects", []):
+        tag = " (unmapped)" if m.get("unmapped") else ""
+        lines.append(f"- `{m['name']}`{tag}: `{json.dumps(_jsonable(m['params']))[:300]}`")
+    if figures:
+        lines += ["", "## Figures", ""] + [f"![{Path(p).stem}]({p})" for p in figures]
+    return "\n".join(lines) + "\n"
+
+
+def _figures(rep: dict[str, Any], df: pd.DataFrame, out: Path) -> list[str]:
+    trace = rep.get("_trace")
+    if not trace or not rep["steps"]:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = df.loc[trace["index"]]
+    res = trace["residuals"]
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    paths = []
+    for k, step in enumerate(rep["steps"], 1):
+        covs = step["covariates"] or [step.get("top_covariate", "")]
+        for cov in [c for c in covs if c][:2]:
+            x = _column(rows, cov)
+            if x.isna().all():
+                continue
+            cat = not pd.api.types.is_numeric_dtype(x.dtype)
+            xs = pd.factorize(x.astype(str))[0] if cat else x.to_numpy(float)
+            fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), sharey=True)
+            for ax, r, title in ((axes[0], res[k - 1], "before"), (axes[1], res[k], "after")):
+                ax.scatter(xs, r, s=3, alpha=0.4)
+                ax.axhline(0, color="k", lw=0.5)
+                ax.set_title(f"step {k} {title}: {step['effect']}")
+                ax.set_xlabel(cov)
+            axes[0].set_ylabel("residual (m)")
+            if cat:
+                labels = pd.factorize(x.astype(str))[1]
+                for ax in axes:
+                    ax.set_xticks(range(len(labels)), labels, rotation=45, fontsize=7)
+            fig.tight_layout()
+            name = f"figures/residual_vs_{re.sub(r'[^A-Za-z0-9_.-]', '_', cov)}_step{k}.png"
+            fig.savefig(out / name, dpi=80)
+            plt.close(fig)
+            paths.append(name)
+    return paths
+
+
+def write_diagnosis_report(report: dict[str, Any], out_dir: str | os.PathLike, df: pd.DataFrame | None = None) -> Path:
+    """Write ``report.json``, ``report.md`` and (with ``df``) before/after figures to ``out_dir``.
+
+    Returns the path of ``report.json``.  Keys starting with ``_`` are not written.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    figures = _figures(report, df, out) if df is not None else []
+    payload = _jsonable({k: v for k, v in report.items() if not k.startswith("_")})
+    if figures:
+        payload["figures"] = figures
+    path = out / "report.json"
+    path.write_text(json.dumps(payload, indent=2) + "\n")
+    (out / "report.md").write_text(_markdown(payload, figures))
+    return path
