@@ -17,43 +17,16 @@ dataset has no CIRs).
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
-import time
-from pathlib import Path
 
-from uwbml.diagnosis import diagnose, write_diagnosis_report
+from uwbml.diagnosis.closed_loop import closed_loop_main
 from uwbml.io.importers import read_hanyang2025_static
 from uwbml.paths import data_root
 
 
-def run(out: Path, *, quick: bool = False, root: str | None = None) -> dict:
-    t0 = time.time()
-    src = data_root(root) / "hanyang2025"
-    imp = read_hanyang2025_static(src, errors="skip")
-    df = imp.frame
-    if quick:
-        df = df.sample(n=min(8000, len(df)), random_state=0).sort_index()
-    rep = diagnose(df, max_steps=3 if quick else 6, n_permutations=10 if quick else 20, rng=0)
-    rep["import_counts"] = {k: v for k, v in imp.counts.items() if isinstance(v, (int, float, dict))}
-    rep["quick"] = quick
-    rep["runtime_s"] = round(time.time() - t0, 1)
-    write_diagnosis_report(rep, out, df=df)
-    return rep
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", required=True, type=Path)
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--data-root", default=None)
-    args = ap.parse_args(argv)
-    rep = run(args.out, quick=args.quick, root=args.data_root)
-    print(json.dumps({"report": str(args.out / "report.json"), "baseline": rep["baseline"], "final": rep["final"],
-                      "effects": [s["effect"] for s in rep["steps"]], "runtime_s": rep["runtime_s"]}, indent=2))
-    return 0
+def load(root: str | None):
+    return read_hanyang2025_static(data_root(root) / "hanyang2025", errors="skip")
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(closed_loop_main(None, __doc__.splitlines()[0], load, quick_rows=8000))

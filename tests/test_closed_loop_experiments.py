@@ -12,28 +12,24 @@ import pytest
 from uwbml.paths import data_root, repo_root
 
 
-def test_closed_loop_hanyang_quick(tmp_path, monkeypatch):
+@pytest.mark.parametrize(
+    ("script", "dataset", "min_gain", "min_rows"),
+    [
+        # Hanyang static: the loop must at least halve the geometry-only RMSE (measured: 0.255 -> 0.051 m)
+        ("closed_loop_hanyang.py", "hanyang2025", 0.5, 1000),
+        # Kolakowski: any out-of-sample reduction (measured: 0.864 -> 0.452 m)
+        ("closed_loop_kolakowski.py", "kolakowski2018", 1.0, 3000),
+    ],
+)
+def test_closed_loop_script_quick(tmp_path, monkeypatch, script, dataset, min_gain, min_rows):
     root = data_root(required=False)
-    if root is None or not (root / "hanyang2025").is_dir():
-        pytest.skip("Hanyang 2025 data not under the data root (set UWBML_DATA)")
-    monkeypatch.setattr(sys, "argv", ["closed_loop_hanyang.py", "--out", str(tmp_path / "o"), "--quick"])
+    if root is None or not (root / dataset).is_dir():
+        pytest.skip(f"{dataset} data not under the data root (set UWBML_DATA)")
+    monkeypatch.setattr(sys, "argv", [script, "--out", str(tmp_path / "o"), "--quick"])
     with pytest.raises(SystemExit) as ex:
-        runpy.run_path(str(repo_root() / "experiments" / "closed_loop_hanyang.py"), run_name="__main__")
+        runpy.run_path(str(repo_root() / "experiments" / script), run_name="__main__")
     assert ex.value.code == 0
     rep = json.loads(Path(tmp_path / "o" / "report.json").read_text())
     assert set(rep) >= {"n_rows", "target", "baseline", "steps", "final", "remaining_structure"}
-    # the loop must reduce the out-of-sample error of the geometry-only model
-    assert rep["steps"] and rep["final"]["rmse_m"] < 0.5 * rep["baseline"]["rmse_m"]
-
-
-def test_closed_loop_kolakowski_quick(tmp_path, monkeypatch):
-    root = data_root(required=False)
-    if root is None or not (root / "kolakowski2018").is_dir():
-        pytest.skip("Kolakowski 2018 data not under the data root (set UWBML_DATA)")
-    monkeypatch.setattr(sys, "argv", ["closed_loop_kolakowski.py", "--out", str(tmp_path / "o"), "--quick"])
-    with pytest.raises(SystemExit) as ex:
-        runpy.run_path(str(repo_root() / "experiments" / "closed_loop_kolakowski.py"), run_name="__main__")
-    assert ex.value.code == 0
-    rep = json.loads(Path(tmp_path / "o" / "report.json").read_text())
-    assert rep["n_rows"] > 3000 and rep["steps"]
-    assert rep["final"]["rmse_m"] < rep["baseline"]["rmse_m"]
+    assert rep["n_rows"] > min_rows
+    assert rep["steps"] and rep["final"]["rmse_m"] < min_gain * rep["baseline"]["rmse_m"]

@@ -7,15 +7,21 @@ section 2 step 1).
 
 from __future__ import annotations
 
+from .attribution import EffectFit, fit_best_effect
+from .closed_loop import closed_loop_main, run_closed_loop
+from .loop import diagnose, model_effects
+from .report import write_diagnosis_report
 from .structure import candidate_covariates, cv_groups, rank_covariates
 
-__all__ = ["candidate_covariates", "cv_groups", "rank_covariates"]
-
-from .attribution import EffectFit, fit_best_effect  # noqa: E402
-
-__all__ += ["EffectFit", "fit_best_effect"]
-
-from .loop import diagnose, model_effects  # noqa: E402
-from .report import write_diagnosis_report  # noqa: E402
-
-__all__ += ["diagnose", "model_effects", "write_diagnosis_report"]
+__all__ = [
+    "EffectFit",
+    "candidate_covariates",
+    "closed_loop_main",
+    "cv_groups",
+    "diagnose",
+    "fit_best_effect",
+    "model_effects",
+    "rank_covariates",
+    "run_closed_loop",
+    "write_diagnosis_report",
+]
