@@ -68,7 +68,8 @@ def test_per_anchor_offset():
     first = check_library(rep, {"anchor_id"}, set())
     assert (first["effect"], first["covariates"]) == ("constant_offset", ["anchor_id"])
     me = rep["model_effects"][0]
-    assert me["name"] == "constant_offset" and me["params"]["per_anchor_m"]["A2"] == pytest.approx(0.2, abs=0.01)
+    assert me["name"] == "constant_offset"
+    assert me["params"]["offset_m"] + me["params"]["per_anchor_m"]["A2"] == pytest.approx(0.2, abs=0.01)
 
 
 def test_level_dependent_bias():
@@ -95,12 +96,45 @@ def test_mislocated_anchor():
     check_library(rep, {"anchor_id", "azimuth_deg"}, {"anchor_position"})
 
 
+def test_ground_two_ray_height_dependence():
+    """Two-ray ground reflection (gamma = -0.9): a function of both heights and the distance
+    jointly, so no single covariate explains it; sessions are anchor heights, so every CV
+    fold predicts a height it never saw.  Noise 1 cm here (the effect's spread is 2.4 cm)."""
+    from uwbml.devices import get_device
+    from uwbml.sim.effects import GroundTwoRay
+    from uwbml.sim.links import LinkBatch
+
+    g = np.random.default_rng(5)
+    n = 200
+    parts = []
+    for h in (0.3, 0.5, 0.8, 1.2, 1.6, 2.0):
+        parts.append(pd.DataFrame(dict(
+            session=f"h{h}", time_s=np.arange(n, dtype=float), anchor_id="A0", tag_id="T0", device="dw1000",
+            condition="los", anchor_x_m=0.0, anchor_y_m=0.0, anchor_z_m=h, tag_x_m=g.uniform(1, 30, n),
+            tag_y_m=0.0, tag_z_m=g.uniform(0.2, 2.0, n))))
+    df = pd.concat(parts, ignore_index=True)
+    a = df[["anchor_x_m", "anchor_y_m", "anchor_z_m"]].to_numpy()
+    t = df[["tag_x_m", "tag_y_m", "tag_z_m"]].to_numpy()
+    df["rx_power_dbm"] = -60.0 - 20 * np.log10(df.tag_x_m) + g.normal(0, 1, len(df))
+    df["true_distance_m"] = np.linalg.norm(t - a, axis=1)
+    off = GroundTwoRay(reflection_coefficient=-0.9).apply(LinkBatch.from_positions(a, t), get_device("dw1000")).offset_m
+    noise = 0.01
+    df["measured_distance_m"] = df.true_distance_m + off + g.normal(0, noise, len(df))
+    rep = diagnose(df)
+    first = rep["steps"][0]
+    assert first["effect"] == "ground_two_ray" and first["explained"] == "library"
+    assert first["params"]["reflection_coefficient"] == pytest.approx(-0.9, abs=0.25)
+    assert rep["final"]["rmse_m"] <= 1.2 * noise < rep["baseline"]["rmse_m"]
+    assert rep["model_effects"][0]["name"] == "ground_two_ray"
+
+
 def test_effect_outside_library_flagged_unexplained():
     df = frame(4)
     rep = diagnose(inject(df, 0.15 * np.sin(df.humidity_pct.to_numpy() / 4.0)))
     first = rep["steps"][0]
     assert first["explained"] == "unexplained" and first["covariates"] == ["humidity_pct"]
-    assert rep["model_effects"][0]["unmapped"] is True
+    me = rep["model_effects"][0]
+    assert me["name"] == "tabulated_bias" and me["params"]["covariate"] == "humidity_pct"
     assert rep["final"]["rmse_m"] < 0.7 * rep["baseline"]["rmse_m"]
 
 

@@ -100,7 +100,7 @@ def test_a_new_effect_is_one_class(dw1000):
 
 def test_build_effects_errors():
     with pytest.raises(
-        ConfigError, match="unknown effect 'antena_delay'; registered effects: antenna_delay"
+        ConfigError, match="unknown effect .antena_delay.; registered effects: .*antenna_delay"
     ):
         fx.build_effects([{"name": "antena_delay"}])
     with pytest.raises(

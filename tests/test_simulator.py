@@ -140,6 +140,17 @@ def test_demo_quick_writes_the_machine_readable_outputs(tmp_path):
     figs = sorted(p.name for p in (tmp_path / "demo" / "figures").glob("*.png"))
     assert figs == ["error_distributions.png", "error_vs_distance.png", "example_cirs.png"]
     assert list((tmp_path / "demo" / "data").glob("*/manifest.json"))
+    from uwbml.paths import data_root
+
+    root = data_root(required=False)
+    loop = rep["closed_loop"]
+    if root is not None and (root / "hanyang2025").is_dir():
+        # the Hanyang static loop in quick mode (issue 3): measured 0.255 -> 0.051 m out of sample
+        assert loop["steps"] and loop["final"]["rmse_m"] < 0.5 * loop["baseline"]["rmse_m"]
+        assert (tmp_path / "demo" / "closed_loop_hanyang" / "model.yaml").exists()
+        assert "Closed loop on measured data" in (tmp_path / "demo" / "report.md").read_text()
+    else:
+        assert "skipped" in loop
 
 
 def test_cli_import_csv_with_the_example_map(tmp_path, capsys):

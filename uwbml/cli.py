@@ -67,8 +67,13 @@ def _cmd_diagnose(args) -> int:
     if not src.exists():
         raise ConfigError(f"diagnose: no such file or directory: {src}")
     df = read_dataset(src) if src.is_dir() else read_parquet(src)
+    model = None
+    if args.model:
+        from .diagnosis.model import load_range_model
+
+        model = load_range_model(args.model)
     try:
-        rep = diagnose(df, max_steps=args.max_steps, groups=args.groups, rng=args.seed)
+        rep = diagnose(df, model=model, max_steps=args.max_steps, groups=args.groups, rng=args.seed)
     except ValueError as exc:
         raise UwbmlError(f"{src}: {exc}") from None
     path = write_diagnosis_report(rep, args.out, df=df)
@@ -121,6 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("diagnose", help="find, trace and add the effects behind measured range errors")
     g.add_argument("data", help="contract parquet file or shard directory (measurements with ground truth)")
     g.add_argument("--out", required=True, help="report directory (report.json, report.md, figures/)")
+    g.add_argument("--model", default=None,
+                   help="starting model: a simulation/effects YAML whose effects predict each range "
+                        "(default: geometry only, predicted = true distance); the updated model is OUT/model.yaml")
     g.add_argument("--max-steps", type=int, default=5, help="most effects added (default 5)")
     g.add_argument("--groups", default=None, help="CV group column (default: session, else tag geometry)")
     g.add_argument("--seed", type=int, default=0)

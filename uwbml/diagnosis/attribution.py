@@ -41,6 +41,7 @@ from sklearn.model_selection import GroupKFold
 from uwbml.channel.ground import ground_excess_delay_s
 from uwbml.io.derived import derived_columns
 from uwbml.rng import RNGLike, as_generator
+from uwbml.sim.effects.fitted import hat_basis
 from uwbml.sim.effects.ground import gaussian_pulse_sigma_s, leading_edge_shift_s
 
 from .structure import (
@@ -162,11 +163,9 @@ def _predict_scale(p, f):
 
 
 def _hat(x: np.ndarray, knots: np.ndarray) -> np.ndarray:
-    """Piecewise-linear (hat) basis, constant beyond the end knots; NaN rows are 0."""
-    xx = np.nan_to_num(x, nan=knots[0])
-    b = np.stack([np.interp(xx, knots, np.eye(len(knots))[j]) for j in range(len(knots))], axis=1)
-    b[~np.isfinite(x)] = 0.0
-    return b
+    """Piecewise-linear (hat) basis, constant beyond the end knots; NaN rows are 0
+    (the basis of the registered ``level_bias`` effect)."""
+    return hat_basis(x, knots)
 
 
 def _fit_level(f, y, idx):
@@ -222,8 +221,18 @@ def _predict_drift(p, f):
 
 
 def _unit(f) -> np.ndarray:
-    v = np.stack([f["tag_x_m"] - f["anchor_x_m"], f["tag_y_m"] - f["anchor_y_m"], f["tag_z_m"] - f["anchor_z_m"]], 1)
-    return v
+    """Tag minus anchor position per row (NaN z for 2-D data)."""
+    return np.stack([f["tag_x_m"] - f["anchor_x_m"], f["tag_y_m"] - f["anchor_y_m"], f["tag_z_m"] - f["anchor_z_m"]], 1)
+
+
+#: Gauss-Newton iterations of the anchor-position fit (the first is the linearised solution)
+ANCHOR_GN_ITERATIONS = 4
+
+
+def _anchor_offset(v: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """Exact range offset ``||a + delta - t|| - ||a - t||`` with ``v = t - a`` (rows) -- as the
+    registered ``anchor_position_error`` effect."""
+    return np.linalg.norm(delta - v, axis=1) - np.linalg.norm(v, axis=1)
 
 
 def _fit_anchor(f, y, idx):
@@ -233,12 +242,20 @@ def _fit_anchor(f, y, idx):
         r = idx[f["anchor_id"][idx] == a]
         dims = 3 if np.isfinite(v[r, 2]).all() else 2
         u = v[r, :dims]
-        ok = np.isfinite(u).all(axis=1)
+        ok = np.isfinite(u).all(axis=1) & (np.linalg.norm(np.nan_to_num(u), axis=1) > 1e-6)
         u, yy = u[ok], y[r][ok]
         if len(yy) < dims + 2:
             continue
-        u = u / np.linalg.norm(u, axis=1, keepdims=True).clip(1e-9)
-        delta = np.linalg.solve(u.T @ u + 1e-9 * np.eye(dims), -u.T @ yy)
+        delta = np.zeros(dims)
+        for _ in range(ANCHOR_GN_ITERATIONS):  # Gauss-Newton on the exact model
+            w = delta - u
+            norm = np.linalg.norm(w, axis=1, keepdims=True).clip(1e-9)
+            jac = w / norm
+            res = yy - _anchor_offset(u, delta)
+            step = np.linalg.solve(jac.T @ jac + 1e-9 * np.eye(dims), jac.T @ res)
+            delta = delta + step
+            if np.linalg.norm(step) < 1e-6:
+                break
         deltas[str(a)] = [float(x) for x in delta] + ([None] if dims == 2 else [])
     return {"deltas_m": deltas}
 
@@ -248,10 +265,9 @@ def _predict_anchor(p, f):
     out = np.zeros(len(v))
     for a, delta in p["deltas_m"].items():
         r = f["anchor_id"] == a
-        dims = 2 if delta[2] is None else 3
-        u = v[r, :dims]
-        u = u / np.linalg.norm(u, axis=1, keepdims=True).clip(1e-9)
-        out[r] = np.nan_to_num(-(u @ np.asarray(delta[:dims], float)))
+        d3 = np.array([0.0 if x is None else x for x in delta], float)
+        vv = np.nan_to_num(v[r])
+        out[r] = _anchor_offset(vv, d3)
     return out
 
 
@@ -390,6 +406,28 @@ class EffectFit:
             return _predict_flexible(self.params, _column(df, self.effect.split(":", 1)[1]))
         return np.asarray(_PREDICT[self.effect](self.params, _prepare(df)), dtype=float)
 
+    def cv_predict(self, df: pd.DataFrame, residual: np.ndarray, folds) -> np.ndarray:
+        """Held-out predictions: the same effect (and covariates) refitted on each fold's
+        training rows of ``residual``, predicting that fold's test rows.
+
+        ``folds`` is a list of ``(train_index, test_index)`` pairs (group folds).
+        """
+        y = np.asarray(residual, dtype=float)
+        pred = np.zeros(len(y))
+        if self.effect.startswith("flexible:"):
+            x = _column(df, self.effect.split(":", 1)[1])
+            for tr, te in folds:
+                pred[te] = _predict_flexible(_fit_flexible(x, y, tr), x)[te]
+            return pred
+        f = _prepare(df)
+        shifts = {g: _ground_shift_m(f, g) for g in GROUND_GAMMAS} if self.effect == "ground_two_ray" else {}
+        for effect, covs, fit_fn, predict in _library(f, shifts):
+            if effect == self.effect and list(covs) == list(self.covariates):
+                for tr, te in folds:
+                    pred[te] = np.asarray(predict(fit_fn(f, y, tr), f), dtype=float)[te]
+                return pred
+        raise RuntimeError(f"effect {self.effect!r} with covariates {self.covariates} is not in the library")
+
 
 # ---- the search ---------------------------------------------------------------------
 
@@ -451,6 +489,7 @@ def fit_best_effect(
     rng: RNGLike = 0,
     n_splits: int = 5,
     max_rows: int = 20000,
+    flexible: bool = True,
 ) -> EffectFit:
     """Fit every library effect to ``residual`` and return the best one (or a flexible fit).
 
@@ -473,6 +512,9 @@ def fit_best_effect(
         Seeds the row subsample and the ranking.
     n_splits, max_rows : int
         GroupKFold folds (capped at the group count) and rows kept.
+    flexible : bool
+        Also fit the flexible binned mean of the top covariate (and return it,
+        flagged unexplained, when no library effect helps).  ``False``: library only.
 
     Returns
     -------
@@ -529,13 +571,15 @@ def fit_best_effect(
     # the flexible fit of the top covariate
     if top_covariates:
         top = list(top_covariates)[0]
+    elif not flexible:
+        top = None
     else:
         ydf = df.assign(_uwbml_residual=y)
         ranked = rank_covariates(ydf, residual="_uwbml_residual", groups=groups or "session",
                                  n_permutations=10, rng=gen, n_splits=n_splits)
         top = str(ranked["covariate"].iloc[0]) if len(ranked) else None
     flex = None
-    if top is not None:
+    if top is not None and flexible:
         if top_covariates:
             x = _column(df, top)
         else:

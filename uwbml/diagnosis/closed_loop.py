@@ -1,7 +1,18 @@
-"""Shared driver of the closed-loop experiment scripts (``experiments/closed_loop_*.py``).
+"""The closed loop on a measured dataset: import, diagnose, add the effects, report (issue 3, section 3).
 
-A script supplies how to load its dataset; this module runs :func:`diagnose` on it
-(full or quick), writes the report and provides the common command line.
+:func:`run_closed_loop` imports a dataset from the data root, runs
+:func:`~uwbml.diagnosis.loop.diagnose` from the geometry-only model (every
+step's error is out of sample: group CV over sessions, i.e. held-out recording
+geometries), writes ``report.json`` / ``report.md`` / figures and the updated
+range model ``model.yaml`` (registered simulator effects with the fitted
+parameters), optionally copies that model into ``configs/`` and, when the rows
+carry CIRs, adds the ``"cir_level"`` section: measured CIR features against CIRs
+simulated for the same device, geometry and condition, before and after fitting
+the channel configuration (:mod:`uwbml.diagnosis.cir_level`).
+
+:data:`DATASETS` names the loaders of the shared datasets; the experiment scripts
+``experiments/closed_loop_*.py`` and ``uwbml demo`` call :func:`closed_loop_main`
+/ :func:`run_closed_loop` with them.
 """
 
 from __future__ import annotations
@@ -10,42 +21,159 @@ import argparse
 import json
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from .loop import diagnose
 from .report import write_diagnosis_report
 
-__all__ = ["run_closed_loop", "closed_loop_main"]
-
-#: loader(data_root_or_None) -> ImportResult
-Loader = Callable[[str | None], object]
+__all__ = ["ClosedLoopDataset", "DATASETS", "run_closed_loop", "closed_loop_main", "summary"]
 
 
-def run_closed_loop(load: Loader, out: Path, *, quick: bool = False, root: str | None = None, quick_rows: int | None = None) -> dict:
-    """Import, diagnose and report; ``quick`` trims the loop (3 steps, 10 permutations) and,
-    with ``quick_rows``, subsamples deterministically."""
+@dataclass(frozen=True)
+class ClosedLoopDataset:
+    """A measured dataset the loop runs on.
+
+    Attributes
+    ----------
+    name : str
+        Used in file names (``configs/fitted/<name>.yaml``).
+    load : callable
+        ``load(data_root_or_None) -> ImportResult``.
+    quick_rows : int or None
+        Rows kept (deterministic subsample) in quick mode; ``None``: all.
+    cir : bool
+        Whether the rows carry CIRs to compare at CIR level.
+    """
+
+    name: str
+    load: Callable[[str | None], Any]
+    quick_rows: int | None = None
+    cir: bool = False
+
+
+def _hanyang_static(root):
+    from uwbml.io.importers import read_hanyang2025_static
+    from uwbml.paths import data_root
+
+    return read_hanyang2025_static(data_root(root) / "hanyang2025", errors="skip")
+
+
+def _kolakowski(root):
+    from uwbml.io.importers import read_kolakowski2018
+    from uwbml.paths import data_root
+
+    return read_kolakowski2018(data_root(root) / "kolakowski2018")
+
+
+#: the shared datasets the loop is run on (issue 3, section 3)
+DATASETS = {
+    "hanyang2025_static": ClosedLoopDataset("hanyang2025_static", _hanyang_static, quick_rows=8000),
+    "kolakowski2018": ClosedLoopDataset("kolakowski2018", _kolakowski, quick_rows=None, cir=True),
+}
+
+_CIR_COLUMNS = ("cir_re", "cir_im")
+
+
+def run_closed_loop(
+    dataset: ClosedLoopDataset,
+    out: str | Path,
+    *,
+    quick: bool = False,
+    root: str | None = None,
+    write_config: str | Path | None = None,
+    cir: bool | None = None,
+) -> dict[str, Any]:
+    """Import, diagnose, write the report and the updated model (and the CIR-level section).
+
+    Parameters
+    ----------
+    dataset : ClosedLoopDataset
+    out : path
+        Report directory: ``report.json`` (diagnose shape + ``cir_level`` +
+        ``import_counts``), ``report.md``, ``figures/``, ``model.yaml``.
+    quick : bool
+        3 steps, 10 permutations, ``dataset.quick_rows`` rows, quick CIR level.
+    root : str or None
+        Data root (default :func:`uwbml.paths.data_root`).
+    write_config : path or None
+        Also write the updated model there (e.g. ``configs/fitted/<name>.yaml``).
+    cir : bool or None
+        Run the CIR-level comparison; ``None``: when the dataset has CIRs.
+    """
+    out = Path(out)
     t0 = time.time()
-    imp = load(root)
+    imp = dataset.load(root)
     df = imp.frame
-    if quick and quick_rows is not None and len(df) > quick_rows:
-        df = df.sample(n=quick_rows, random_state=0).sort_index()
-    rep = diagnose(df, max_steps=3 if quick else 6, n_permutations=10 if quick else 20, rng=0)
+    if quick and dataset.quick_rows is not None and len(df) > dataset.quick_rows:
+        df = df.sample(n=dataset.quick_rows, random_state=0).sort_index()
+    ranges = df.drop(columns=[c for c in _CIR_COLUMNS if c in df.columns])
+    rep = diagnose(ranges, max_steps=3 if quick else 6, n_permutations=10 if quick else 20, rng=0)
+    rep["dataset"] = dataset.name
     rep["import_counts"] = {k: v for k, v in imp.counts.items() if isinstance(v, (int, float, dict))}
     rep["quick"] = quick
+    run_cir = (dataset.cir if cir is None else cir) and all(c in df.columns for c in _CIR_COLUMNS[:1])
+    if run_cir:
+        from .cir_level import cir_level_report
+
+        rep["cir_level"] = cir_level_report(df, quick=quick, rng=0)
     rep["runtime_s"] = round(time.time() - t0, 1)
-    write_diagnosis_report(rep, out, df=df)
+    write_diagnosis_report(rep, out, df=ranges)
+    if write_config is not None:
+        _write_fitted(rep, Path(write_config), dataset, quick)
     return rep
 
 
-def closed_loop_main(argv, description: str, load: Loader, *, quick_rows: int | None = None) -> int:
-    """``--out DIR [--quick] [--data-root DIR]``; prints a JSON summary."""
+def _write_fitted(rep: dict[str, Any], path: Path, dataset: ClosedLoopDataset, quick: bool) -> None:
+    steps = rep["steps"]
+    lines = [
+        f"# Range model of {dataset.name} fitted by uwbml's closed loop (uwbml.diagnosis.closed_loop{', quick' if quick else ''}).",
+        "# predicted distance = true distance + sum of these registered effects' offsets (uwbml.sim.effects).",
+        f"# Out-of-sample error ({rep['cv_groups']}), geometry only: RMSE {rep['baseline']['rmse_m']:.4f} m, "
+        f"MAE {rep['baseline']['mae_m']:.4f} m, P95 {rep['baseline']['p95_abs_m']:.4f} m",
+    ]
+    for s in steps:
+        lines.append(f"#   + {s['model_effect'].get('label') or s['model_effect']['name']} ({s['effect']}, {s['explained']}): "
+                     f"RMSE {s['rmse_m']:.4f}, MAE {s['mae_m']:.4f}, P95 {s['p95_abs_m']:.4f} m")
+    rep["_model"].write(path, header="\n".join(lines))
+    cir = rep.get("cir_level") or {}
+    if cir.get("fitted_overrides") is not None:
+        import yaml
+
+        cpath = path.with_name(path.stem + "_channel.yaml")
+        head = (f"# Channel/device configuration for {dataset.name} fitted at CIR level "
+                f"(uwbml.diagnosis.cir_level): distance {cir.get('before', {}).get('distance')} -> "
+                f"{cir.get('after', {}).get('distance')} (held-out rows)\n")
+        cpath.write_text(head + yaml.safe_dump(json.loads(json.dumps(cir["fitted_overrides"], default=float)),
+                                               sort_keys=False))
+
+
+def summary(rep: dict[str, Any]) -> dict[str, Any]:
+    """The short form printed by the scripts and shown by ``uwbml demo``."""
+    out = {"dataset": rep.get("dataset"), "n_rows": rep["n_rows"], "cv_groups": rep["cv_groups"],
+           "baseline": rep["baseline"], "final": rep["final"],
+           "steps": [{"effect": s["effect"], "explained": s["explained"], "rmse_m": s["rmse_m"],
+                      "mae_m": s["mae_m"], "p95_abs_m": s["p95_abs_m"]} for s in rep["steps"]],
+           "runtime_s": rep.get("runtime_s")}
+    cir = rep.get("cir_level")
+    if cir and "before" in cir:
+        out["cir_level"] = {"before": {k: cir["before"].get(k) for k in ("distance", "auc")},
+                            "after": {k: cir.get("after", {}).get(k) for k in ("distance", "auc")}}
+    return out
+
+
+def closed_loop_main(argv, description: str, dataset: ClosedLoopDataset) -> int:
+    """``--out DIR [--quick] [--data-root DIR] [--write-config PATH] [--no-cir]``; prints a JSON summary."""
     ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--out", required=True, type=Path)
-    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="under two minutes (the test suite runs it)")
     ap.add_argument("--data-root", default=None)
+    ap.add_argument("--write-config", default=None, type=Path,
+                    help=f"also write the fitted model here (e.g. configs/fitted/{dataset.name}.yaml)")
+    ap.add_argument("--no-cir", action="store_true", help="skip the CIR-level comparison")
     args = ap.parse_args(argv)
-    rep = run_closed_loop(load, args.out, quick=args.quick, root=args.data_root, quick_rows=quick_rows)
-    summary = {"report": str(args.out / "report.json"), "baseline": rep["baseline"], "final": rep["final"],
-               "effects": [s["effect"] for s in rep["steps"]], "runtime_s": rep["runtime_s"]}
-    print(json.dumps(summary, indent=2))
+    rep = run_closed_loop(dataset, args.out, quick=args.quick, root=args.data_root,
+                          write_config=args.write_config, cir=False if args.no_cir else None)
+    print(json.dumps({"report": str(args.out / "report.json"), **summary(rep)}, indent=2, default=float))
     return 0

@@ -30,17 +30,8 @@ from sklearn.model_selection import GroupKFold
 from uwbml.io.derived import range_error_m
 from uwbml.rng import RNGLike, as_generator
 
-from .attribution import (
-    GROUND_GAMMAS,
-    EffectFit,
-    _column,
-    _fit_flexible,
-    _ground_shift_m,
-    _library,
-    _predict_flexible,
-    _prepare,
-    fit_best_effect,
-)
+from .attribution import fit_best_effect
+from .model import RangeModel, effect_spec, model_covariates, predict_offsets
 from .structure import candidate_covariates, cv_groups, rank_covariates
 
 __all__ = ["diagnose", "metrics", "model_effects", "TOP_COVARIATES", "REMAINING_TOP"]
@@ -49,6 +40,10 @@ __all__ = ["diagnose", "metrics", "model_effects", "TOP_COVARIATES", "REMAINING_
 TOP_COVARIATES = 3
 #: rows of ``remaining_structure``
 REMAINING_TOP = 10
+#: when no single covariate explains, a library effect is still added if it lowers the
+#: group-CV RMSE by at least this fraction (structure in a combination of covariates,
+#: e.g. the ground two-ray term of heights and distance)
+LIBRARY_MIN_GAIN = 0.03
 
 
 def metrics(err: np.ndarray) -> dict[str, float]:
@@ -61,49 +56,98 @@ def metrics(err: np.ndarray) -> dict[str, float]:
     }
 
 
-def _cv_predict(df: pd.DataFrame, y: np.ndarray, fit: EffectFit, folds) -> np.ndarray:
-    """Held-out predictions of ``fit``'s effect, refitted on each fold's training groups."""
-    pred = np.zeros(len(y))
-    if fit.effect.startswith("flexible:"):
-        x = _column(df, fit.effect.split(":", 1)[1])
-        for tr, te in folds:
-            pred[te] = _predict_flexible(_fit_flexible(x, y, tr), x)[te]
-        return pred
-    f = _prepare(df)
-    shifts = {g: _ground_shift_m(f, g) for g in GROUND_GAMMAS} if fit.effect == "ground_two_ray" else {}
-    for effect, covs, fit_fn, predict in _library(f, shifts):
-        if effect == fit.effect and list(covs) == list(fit.covariates):
-            for tr, te in folds:
-                pred[te] = np.asarray(predict(fit_fn(f, y, tr), f), dtype=float)[te]
-            return pred
-    raise RuntimeError(f"effect {fit.effect!r} with covariates {fit.covariates} is not in the library")
+def model_effects(model: RangeModel) -> list[dict[str, Any]]:
+    """The model's effects list (registry specs), as written to ``model.yaml``."""
+    return [dict(e) for e in model.effects]
 
 
-_OFFSET_KEYS = {"anchor_id": "per_anchor_m", "tag_id": "per_tag_m", "device": "per_device_m"}
+def _label(model: RangeModel, name: str) -> str:
+    labels = set(model.labels)
+    if name not in labels:
+        return name
+    k = 2
+    while f"{name}_{k}" in labels:
+        k += 1
+    return f"{name}_{k}"
 
 
-def model_effects(steps: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Steps as simulator effect-registry entries (``{"name", "params"}``) where a mapping exists.
+#: rows used by :func:`confounders`
+CONFOUNDER_ROWS = 5000
 
-    ``constant_offset`` (global / per anchor / tag / device) maps to the registry's
-    ``constant_offset`` and a global ``range_scale`` ``k`` to ``scale_error`` with
-    ``factor = 1 + k``; anything else is ``{"name": effect, "unmapped": True, "params": ...}``.
+
+def confounders(cands: pd.DataFrame, name: str, *, codes: np.ndarray | None = None, exclude=(), top: int = 3,
+                rng: RNGLike = 0) -> dict[str, Any]:
+    """How much of covariate ``name`` the other candidates determine.
+
+    A flexible (unexplained) fit of a covariate may stand for another one it moves
+    with: recording time stands for distance when a campaign sweeps distance in
+    order.  Per other candidate: ``|Spearman rho|`` (numeric) or the correlation
+    ratio ``eta`` (categorical) with ``name``, over at most :data:`CONFOUNDER_ROWS`
+    rows; plus the 3-fold CV R^2 of a gradient-boosted model of ``name`` from all
+    the others (``joint_r2``; near 1: ``name`` is a function of the others).
+    With CV group ``codes``, ``within_group_share`` is the share of the variance of
+    ``name`` inside the groups (near 0: a group-level covariate, whose flexible fit
+    interpolates between neighbouring groups).  Columns in ``exclude`` (e.g. the
+    group column itself) are not candidates.
+
+    Returns
+    -------
+    dict
+        ``{"covariate", "joint_r2", "within_group_share", "top": [{"covariate", "association"}, ...]}``.
     """
-    out: list[dict[str, Any]] = []
-    for s in steps:
-        eff, covs, p = s["effect"], s["covariates"], s["params"]
-        if eff == "constant_offset" and not covs and "offset" in p:
-            out.append({"name": "constant_offset", "params": {"offset_m": float(p["offset"])}})
-        elif eff == "constant_offset" and len(covs) == 1 and covs[0] in _OFFSET_KEYS and "offsets" in p:
-            out.append(
-                {"name": "constant_offset",
-                 "params": {_OFFSET_KEYS[covs[0]]: {str(k): float(v) for k, v in p["offsets"].items()}}}
-            )
-        elif eff == "range_scale" and "k_per_level" not in p:
-            out.append({"name": "scale_error", "params": {"factor": 1.0 + float(p["k"])}})
+    from sklearn.ensemble import HistGradientBoostingRegressor
+    from sklearn.model_selection import KFold, cross_val_predict
+
+    gen = as_generator(rng)
+    if name not in cands.columns:
+        return {"covariate": name, "joint_r2": None, "within_group_share": None, "top": []}
+    within = None
+    full = cands[name]
+    if codes is not None and pd.api.types.is_numeric_dtype(full.dtype) and not pd.api.types.is_bool_dtype(full.dtype):
+        xf = full.astype(float).to_numpy()
+        ok = np.isfinite(xf)
+        tot = float(np.var(xf[ok])) if ok.sum() > 1 else 0.0
+        if tot > 0:
+            gm = pd.Series(xf[ok]).groupby(np.asarray(codes)[ok]).transform("mean").to_numpy()
+            within = float(np.mean((xf[ok] - gm) ** 2) / tot)
+    cands = cands.drop(columns=[e for e in exclude if e in cands.columns and e != name])
+    c = cands if len(cands) <= CONFOUNDER_ROWS else cands.iloc[np.sort(gen.choice(len(cands), CONFOUNDER_ROWS, replace=False))]
+    x = c[name]
+    if not pd.api.types.is_numeric_dtype(x.dtype) or pd.api.types.is_bool_dtype(x.dtype):
+        xv = pd.Series(pd.factorize(x.astype(str))[0].astype(float), index=x.index)
+    else:
+        xv = x.astype(float)
+    assoc = []
+    others = [o for o in c.columns if o != name]
+    for o in others:
+        col = c[o]
+        ok = xv.notna() & col.notna()
+        if ok.sum() < 10:
+            continue
+        if pd.api.types.is_numeric_dtype(col.dtype) and not pd.api.types.is_bool_dtype(col.dtype):
+            r = pd.Series(xv[ok].rank().to_numpy()).corr(pd.Series(col[ok].astype(float).rank().to_numpy()))
+            a = abs(float(r)) if np.isfinite(r) else 0.0
         else:
-            out.append({"name": eff, "unmapped": True, "params": p})
-    return out
+            g = xv[ok].groupby(col[ok].astype(str))
+            tot = float(((xv[ok] - xv[ok].mean()) ** 2).sum())
+            a = float(np.sqrt((g.count() * (g.mean() - xv[ok].mean()) ** 2).sum() / tot)) if tot > 0 else 0.0
+        if not (name.startswith("time") and o.startswith("time")) and o != "epoch":
+            assoc.append({"covariate": o, "association": a})
+    assoc.sort(key=lambda r: -r["association"])
+    feats = [o for o in others if not o.startswith("time") and o != "epoch"]
+    joint = None
+    if feats and xv.notna().sum() >= 30:
+        X = pd.DataFrame({o: (c[o].astype(float) if pd.api.types.is_numeric_dtype(c[o].dtype)
+                              and not pd.api.types.is_bool_dtype(c[o].dtype)
+                              else pd.Series(pd.factorize(c[o].astype(str))[0], index=c.index).astype(float))
+                          for o in feats})
+        ok = xv.notna().to_numpy()
+        yv = xv.to_numpy(float)[ok]
+        pred = cross_val_predict(HistGradientBoostingRegressor(max_iter=100, random_state=0), X.to_numpy()[ok], yv,
+                                 cv=KFold(3, shuffle=True, random_state=0))
+        var = float(np.var(yv))
+        joint = float(1.0 - np.mean((yv - pred) ** 2) / var) if var > 0 else None
+    return {"covariate": name, "joint_r2": joint, "within_group_share": within, "top": assoc[:top]}
 
 
 def _remaining(ranked: pd.DataFrame | None) -> list[dict[str, Any]]:
@@ -144,6 +188,7 @@ def _with_session_time(df: pd.DataFrame) -> pd.DataFrame:
 def diagnose(
     df: pd.DataFrame,
     *,
+    model: RangeModel | None = None,
     max_steps: int = 5,
     groups: str | None = None,
     rng: RNGLike = 0,
@@ -158,6 +203,9 @@ def diagnose(
     df : pandas.DataFrame
         Data-contract rows (``measured_distance_m`` plus ``true_distance_m`` or
         anchor/tag positions; any extra columns are candidate covariates).
+    model : RangeModel or None
+        The starting model (:func:`uwbml.diagnosis.model.load_range_model`);
+        ``None``: geometry only (predicted = true distance).
     max_steps : int
         Most effects added.
     groups : str or None
@@ -173,12 +221,16 @@ def diagnose(
     -------
     dict
         The ``report.json`` shape of issue 3: ``n_rows``, ``target``
-        (``"range_error_m"``), ``baseline``, ``steps`` (effect, covariates, params,
-        explained, rmse_m, mae_m, p95_abs_m, plus cv/r2 diagnostics), ``final``,
-        ``remaining_structure`` ({covariate, score = r2_oos}), and also
-        ``excluded_rows``, ``model_effects``, ``stop_reason``, ``cv_groups``.
-        Key ``_trace`` (not JSON; dropped by the report writer) holds the kept
-        row index and the residual before each step and after the last, for figures.
+        (``"range_error_m"``), ``baseline`` (the starting model's error),
+        ``steps`` (effect, covariates, params, explained, rmse_m, mae_m,
+        p95_abs_m, plus the registered ``model_effect`` it became and cv/r2
+        diagnostics), ``final``, ``remaining_structure`` ({covariate, score =
+        r2_oos}), and also ``geometry_only`` (error of predicted = true distance),
+        ``excluded_rows``, ``model_effects`` (the updated model's effects list),
+        ``stop_reason``, ``cv_groups``, ``notes``.  Key ``_model`` holds the updated
+        :class:`RangeModel` and ``_trace`` the kept row index and the residual
+        before each step and after the last (neither is JSON; the report writer
+        writes ``model.yaml`` and the figures from them).
 
     Raises
     ------
@@ -190,6 +242,7 @@ def diagnose(
         raise ValueError(f"max_steps must be >= 0, got {max_steps}")
     if "measured_distance_m" not in df.columns:
         raise ValueError("diagnose needs a measured_distance_m column (data contract)")
+    model = RangeModel() if model is None else model
     gen = as_generator(rng)
     y_all = range_error_m(df)
     ok = np.isfinite(y_all)
@@ -200,8 +253,8 @@ def diagnose(
             f"excluded: {excluded['reasons']}); fill true_distance_m or anchor/tag positions"
         )
     work = _with_session_time(df.loc[ok])
-    y = y_all[ok]
-    cands, _ = candidate_covariates(work.assign(range_error_m=y))
+    y_geom = y_all[ok]
+    cands, _ = candidate_covariates(work.assign(range_error_m=y_geom))
     if cands.shape[1] == 0:
         raise ValueError(
             f"every covariate is constant over the {len(work)} rows with ground truth: nothing can "
@@ -210,8 +263,11 @@ def diagnose(
     gcol = groups or "session"
     codes, how = cv_groups(work, gcol)
     n_groups = np.unique(codes).size
-    folds = list(GroupKFold(n_splits=min(n_splits, n_groups)).split(y, groups=codes))
+    folds = list(GroupKFold(n_splits=min(n_splits, n_groups)).split(y_geom, groups=codes))
 
+    cov = model_covariates(work)
+    start_off, notes = predict_offsets(model, work, covariates=cov)
+    y = y_geom - start_off  # measured - predicted by the starting model
     baseline = metrics(y)
     resid = y.copy()
     oos_total = np.zeros(len(y))
@@ -219,37 +275,66 @@ def diagnose(
     steps: list[dict[str, Any]] = []
     ranked = None
     stop = f"max_steps={max_steps} reached"
+
+    def rank(r):
+        return rank_covariates(work.assign(range_error_m=r), groups=gcol, rng=gen,
+                               n_permutations=n_permutations, n_splits=n_splits)
+
     for _ in range(max_steps):
-        ranked = rank_covariates(work.assign(range_error_m=resid), groups=gcol, rng=gen,
-                                 n_permutations=n_permutations, n_splits=n_splits)
+        ranked = rank(resid)
         expl = ranked[ranked["explains"]]
         if expl.empty:
-            stop = "no remaining covariate explains a significant share of the residual"
-            break
-        top = [str(c) for c in expl["covariate"].head(TOP_COVARIATES)]
-        fit = fit_best_effect(work, resid, groups=groups, top_covariates=top, penalty_m=penalty_m,
-                              rng=gen, n_splits=n_splits)
+            # no single covariate: a library effect of several (heights x distance, ...) may still fit
+            fit = fit_best_effect(work, resid, groups=groups, penalty_m=penalty_m, rng=gen,
+                                  n_splits=n_splits, flexible=False)
+            if not fit.cv_rmse_m < (1.0 - LIBRARY_MIN_GAIN) * fit.baseline_cv_rmse_m:
+                stop = ("no remaining covariate explains a significant share of the residual, and no library "
+                        f"effect lowers the CV RMSE by {LIBRARY_MIN_GAIN:.0%} (best: {fit.effect}, "
+                        f"{fit.cv_rmse_m:.4g} vs {fit.baseline_cv_rmse_m:.4g} m)")
+                break
+            top = [c for c in fit.covariates if c] or [str(ranked["covariate"].iloc[0])]
+            top_r2 = float("nan")
+        else:
+            top = [str(c) for c in expl["covariate"].head(TOP_COVARIATES)]
+            top_r2 = float(expl["r2_oos"].iloc[0])
+            fit = fit_best_effect(work, resid, groups=groups, top_covariates=top, penalty_m=penalty_m,
+                                  rng=gen, n_splits=n_splits)
         if not fit.cv_rmse_m < fit.baseline_cv_rmse_m:
             stop = (f"best fit ({fit.effect}) does not lower the CV RMSE "
                     f"({fit.cv_rmse_m:.4g} >= {fit.baseline_cv_rmse_m:.4g} m)")
             break  # the ranking above is still the remaining structure
-        oos_total += _cv_predict(work, resid, fit, folds)
-        resid = resid - fit.predict(work)
+        oos_total += fit.cv_predict(work, resid, folds)
+        spec = effect_spec(fit, work, label=_label(model, _spec_name(fit, work)))
+        expected = resid - fit.predict(work)
+        model = model.with_effect(spec)
+        off, step_notes = predict_offsets(model, work, covariates=cov)
+        resid = y_geom - off  # the residual of the written config itself
+        mismatch = float(np.max(np.abs(resid - expected))) if len(resid) else 0.0
+        notes.extend(n for n in step_notes if n not in notes)
         trace.append(resid.copy())
+        if fit.explained == "unexplained":
+            conf = (confounders(cands, fit.covariates[0], codes=codes, exclude=(gcol,), rng=gen)
+                    if fit.covariates else None)
+            if (conf is not None and conf["joint_r2"] is not None and conf["joint_r2"] > 0.9
+                    and conf["within_group_share"] is not None and conf["within_group_share"] < 0.05):
+                notes.append(
+                    f"step {len(steps) + 1}: {fit.covariates[0]} hardly varies inside a CV group "
+                    f"({conf['within_group_share']:.1%} of its variance) and is {conf['joint_r2']:.0%} determined by "
+                    f"the other covariates (most associated: {', '.join(r['covariate'] for r in conf['top'])}); its "
+                    "flexible fit interpolates between neighbouring groups and may stand for them"
+                )
+        else:
+            conf = None
         steps.append(
             {"effect": fit.effect, "covariates": list(fit.covariates), "params": fit.params,
              "explained": fit.explained, **metrics(y - oos_total),
-             "top_covariate": top[0], "top_r2_oos": float(expl["r2_oos"].iloc[0]),
+             "model_effect": spec, "config_vs_fit_max_abs_m": mismatch,
+             "top_covariate": top[0], "top_r2_oos": top_r2,
              "cv_rmse_m": fit.cv_rmse_m, "cv_rmse_before_m": fit.baseline_cv_rmse_m,
-             "n_params": fit.n_params}
+             "n_params": fit.n_params, **({"confounders": conf} if conf is not None else {})}
         )
     else:
-        if max_steps > 0:
-            ranked = rank_covariates(work.assign(range_error_m=resid), groups=gcol, rng=gen,
-                                     n_permutations=n_permutations, n_splits=n_splits)
-    if ranked is None:  # max_steps == 0
-        ranked = rank_covariates(work.assign(range_error_m=resid), groups=gcol, rng=gen,
-                                 n_permutations=n_permutations, n_splits=n_splits)
+        ranked = rank(resid)
 
     final = {k: steps[-1][k] for k in ("rmse_m", "mae_m", "p95_abs_m")} if steps else dict(baseline)
     return {
@@ -259,9 +344,17 @@ def diagnose(
         "steps": steps,
         "final": final,
         "remaining_structure": _remaining(ranked),
+        "geometry_only": metrics(y_geom),
+        "start_model": {"source": model.source, "effects": len(model.effects) - len(steps)},
         "excluded_rows": excluded,
-        "model_effects": model_effects(steps),
+        "model_effects": model_effects(model),
         "stop_reason": stop,
         "cv_groups": how,
+        "notes": notes,
+        "_model": model,
         "_trace": {"index": work.index, "residuals": trace},
     }
+
+
+def _spec_name(fit, work) -> str:
+    return effect_spec(fit, work)["name"]

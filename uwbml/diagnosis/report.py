@@ -18,7 +18,7 @@ __all__ = ["write_diagnosis_report", "REPORT_KEYS"]
 
 #: keys of report.json (issue 3 shape, then the extras)
 REPORT_KEYS = ("n_rows", "target", "baseline", "steps", "final", "remaining_structure",
-               "excluded_rows", "model_effects", "stop_reason", "cv_groups")
+               "geometry_only", "excluded_rows", "model_effects", "stop_reason", "cv_groups")
 
 
 def _jsonable(x: Any) -> Any:
@@ -51,7 +51,8 @@ def _markdown(rep: dict[str, Any], figures: list[str]) -> str:
              "| step | effect | covariates | explained | RMSE (m) | MAE (m) | P95 abs (m) |",
              "|---|---|---|---|---|---|---|"]
     b = rep["baseline"]
-    lines.append(f"| 0 | geometry only | | | {_fmt(b['rmse_m'])} | {_fmt(b['mae_m'])} | {_fmt(b['p95_abs_m'])} |")
+    start = "starting model" if rep.get("start_model", {}).get("source") else "geometry only"
+    lines.append(f"| 0 | {start} | | | {_fmt(b['rmse_m'])} | {_fmt(b['mae_m'])} | {_fmt(b['p95_abs_m'])} |")
     for k, s in enumerate(rep["steps"], 1):
         lines.append(f"| {k} | {s['effect']} | {', '.join(s['covariates'])} | {s['explained']} | "
                      f"{_fmt(s['rmse_m'])} | {_fmt(s['mae_m'])} | {_fmt(s['p95_abs_m'])} |")
@@ -61,13 +62,38 @@ def _markdown(rep: dict[str, Any], figures: list[str]) -> str:
               "| covariate | R^2 out of sample | explains |", "|---|---|---|"]
     for r in rep["remaining_structure"]:
         lines.append(f"| {r['covariate']} | {_fmt(r['score'])} | {r.get('explains', '')} |")
-    lines += ["", "## Model effects (simulator registry)", ""]
+    lines += ["", "## Updated model (`model.yaml`, simulator effect registry)", "",
+              "predicted distance = true distance + the sum of these effects' offsets; "
+              "`uwbml diagnose DATA --model model.yaml` starts from it and `uwbml simulate` runs it.", ""]
     for m in rep.get("model_effects", []):
-        tag = " (unmapped)" if m.get("unmapped") else ""
-        lines.append(f"- `{m['name']}`{tag}: `{json.dumps(_jsonable(m['params']))[:300]}`")
+        label = f" (label `{m['label']}`)" if m.get("label") else ""
+        lines.append(f"- `{m['name']}`{label}: `{json.dumps(_jsonable(m.get('params', {})))[:300]}`")
+    for n in rep.get("notes", []):
+        lines.append(f"- note: {n}")
+    if "cir_level" in rep:
+        lines += ["", _cir_markdown(rep["cir_level"])]
     if figures:
         lines += ["", "## Figures", ""] + [f"![{Path(p).stem}]({p})" for p in figures]
     return "\n".join(lines) + "\n"
+
+
+def _cir_markdown(c: dict[str, Any]) -> str:
+    """A short summary of a ``cir_level`` section (measured vs simulated CIR features)."""
+    if "error" in c:
+        return f"## CIR level\n\nNot compared: {c['error']}\n"
+    out = ["## CIR level (measured vs simulated CIRs)", ""]
+    before, after = c.get("before", {}), c.get("after", {})
+    out.append(f"Distance (mean normalised Wasserstein): before {_fmt(before.get('distance'))}, "
+               f"after {_fmt(after.get('distance'))}; classifier two-sample AUC before {_fmt(before.get('auc'))}, "
+               f"after {_fmt(after.get('auc'))}.")
+    sens = c.get("sensitivity") or []
+    if sens:
+        out += ["", "| parameter | moves the distance by |", "|---|---|"]
+        for r in sens[:8]:
+            out.append(f"| {r.get('parameter')} | {_fmt(r.get('moves', r.get('effect')))} |")
+    if c.get("fitted_overrides") is not None:
+        out += ["", f"Fitted overrides: `{json.dumps(_jsonable(c['fitted_overrides']))[:400]}`"]
+    return "\n".join(out) + "\n"
 
 
 def _figures(rep: dict[str, Any], df: pd.DataFrame, out: Path) -> list[str]:
@@ -113,10 +139,17 @@ def _figures(rep: dict[str, Any], df: pd.DataFrame, out: Path) -> list[str]:
 def write_diagnosis_report(report: dict[str, Any], out_dir: str | os.PathLike, df: pd.DataFrame | None = None) -> Path:
     """Write ``report.json``, ``report.md`` and (with ``df``) before/after figures to ``out_dir``.
 
-    Returns the path of ``report.json``.  Keys starting with ``_`` are not written.
+    Returns the path of ``report.json``.  Keys starting with ``_`` are not written;
+    ``report["_model"]`` (the updated :class:`~uwbml.diagnosis.model.RangeModel`)
+    becomes ``model.yaml``.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    model = report.get("_model")
+    if model is not None:
+        model.write(out / "model.yaml", header=(
+            "# Range model updated by uwbml diagnose: predicted = true distance + sum of the effects' offsets.\n"
+            "# Every entry is a registered simulator effect (uwbml.sim.effects); fitted out of sample, see report.json."))
     figures = _figures(report, df, out) if df is not None else []
     payload = _jsonable({k: v for k, v in report.items() if not k.startswith("_")})
     if figures:

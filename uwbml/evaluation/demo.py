@@ -143,13 +143,31 @@ def run_demo(out_dir: str | Path = "out/demo", *, quick: bool = False, seed: int
     mixed = _run("p3_mixed", mixed_scene, DEMO_DEVICES, seed + 20, max(2, repeats // 2), out, progress, conditions=tuple(merged.items()), store_cir=True)
 
     report = _build_report(frames, cals, mixed, quick=quick)
-    report["runtime_s"] = round(time.time() - t0, 1)
     from .plots import demo_figures
 
     report["figures"] = demo_figures(frames, cals, mixed, out / "figures")
+    report["closed_loop"] = closed_loop_section(out / "closed_loop_hanyang")
+    report["runtime_s"] = round(time.time() - t0, 1)
     (out / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
     (out / "report.md").write_text(_markdown(report))
     return report
+
+
+def closed_loop_section(out: Path) -> dict:
+    """The Hanyang static closed loop in quick mode when the data root has it (issue 3).
+
+    Returns the loop's summary (:func:`uwbml.diagnosis.closed_loop.summary`) with
+    the report path, or ``{"skipped": reason}`` without the dataset.
+    """
+    from uwbml.paths import data_root
+
+    root = data_root(required=False)
+    if root is None or not (root / "hanyang2025").is_dir():
+        return {"skipped": "hanyang2025 not under the data root (set UWBML_DATA or add ../shared/datasets)"}
+    from uwbml.diagnosis.closed_loop import DATASETS, run_closed_loop, summary
+
+    rep = run_closed_loop(DATASETS["hanyang2025_static"], out, quick=True, root=str(root))
+    return {**summary(rep), "report": str(out / "report.md")}
 
 
 def _build_report(frames, cals, mixed, *, quick: bool) -> dict:
@@ -199,6 +217,20 @@ def _build_report(frames, cals, mixed, *, quick: bool) -> dict:
     }
 
 
+def _closed_loop_markdown(c: dict) -> list[str]:
+    L = ["## Closed loop on measured data (Hanyang 2025 static, quick)", ""]
+    if not c or "skipped" in c:
+        return L + [f"Skipped: {c.get('skipped', 'not run')}.", ""]
+    b = c["baseline"]
+    L += [f"{c['n_rows']} measured ranges; errors out of sample ({c['cv_groups']}). "
+          f"Full report: `{c['report']}`; updated range model: `model.yaml` beside it.", "",
+          "| step | effect | explained | RMSE (m) | MAE (m) | P95 abs (m) |", "|---|---|---|---|---|---|",
+          f"| 0 | geometry only | | {b['rmse_m']:.3f} | {b['mae_m']:.3f} | {b['p95_abs_m']:.3f} |"]
+    for k, s in enumerate(c["steps"], 1):
+        L.append(f"| {k} | {s['effect']} | {s['explained']} | {s['rmse_m']:.3f} | {s['mae_m']:.3f} | {s['p95_abs_m']:.3f} |")
+    return L + [""]
+
+
 def _markdown(rep: dict) -> str:
     g, ref = rep["generator"], rep["reference"]
     L = ["# uwbml demo: per-device synthetic ranging vs the seeds' measurements", ""]
@@ -241,5 +273,6 @@ def _markdown(rep: dict) -> str:
     L += ["## Energy per SS-TWR exchange (tag, TX + RX), uJ", "",
           ", ".join(f"{d}: {v:.1f}" if v is not None else f"{d}: unknown (no published power)" for d, v in g["energy_per_ss_twr_uj"].items())
           + f" (thesis: DW1000 {ref['thesis_energy_uj']['dw1000']:.0f}, 3db {ref['thesis_energy_uj']['3db']:.0f})", ""]
+    L += _closed_loop_markdown(rep.get("closed_loop") or {})
     L += ["## Figures", ""] + [f"![{Path(f).stem}](figures/{Path(f).name})" for f in rep.get("figures", [])]
     return "\n".join(L) + "\n"

@@ -49,6 +49,14 @@ from .base import (
     register_effect,
     unregister_effect,
 )
+from .fitted import (
+    AnchorPositionError,
+    ConditionBias,
+    LevelBias,
+    TabulatedBias,
+    TimeDrift,
+    link_covariate,
+)
 from .ground import (
     GroundTwoRay,
     fresnel_reflection_coefficient,
@@ -86,4 +94,10 @@ __all__ = [
     "ConstantOffset",
     "ScaleError",
     "EmpiricalError",
+    "LevelBias",
+    "ConditionBias",
+    "TimeDrift",
+    "AnchorPositionError",
+    "TabulatedBias",
+    "link_covariate",
 ]

@@ -66,6 +66,11 @@ class RangeEffect:
         Validated into ``Params``; unknown keys raise :class:`ConfigError`.
     enabled : bool
         Disabled effects are skipped by :func:`apply_effects`.
+    label : str or None
+        Instance name (an identifier) replacing the class ``name`` in truth
+        columns, the per-effect random stream and duplicate checks, so one
+        effect class can appear twice in a config (e.g. two fitted
+        ``tabulated_bias`` terms of different covariates).
     **kwargs
         Parameter values, merged over ``params``.
     """
@@ -78,8 +83,13 @@ class RangeEffect:
         params: EffectParams | Mapping[str, Any] | None = None,
         *,
         enabled: bool = True,
+        label: str | None = None,
         **kwargs,
     ):
+        if label is not None:
+            if not (isinstance(label, str) and label.isidentifier()):
+                raise ConfigError(f"effect label must be an identifier, got {label!r}")
+            self.name = label  # instance attribute shadows the class name
         if isinstance(params, EffectParams):
             params = params.model_dump()
         values = {**dict(params or {}), **kwargs}
@@ -155,10 +165,11 @@ def unregister_effect(name: str) -> None:
 
 
 class EffectSpec(BaseModel):
-    """One entry of an effects config: ``{name, enabled, params}``."""
+    """One entry of an effects config: ``{name, enabled, params, label}``."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
     name: str
+    label: str | None = None
     enabled: bool = True
     params: dict[str, Any] = Field(default_factory=dict)
 
@@ -191,12 +202,16 @@ def build_effects(config: Sequence[Mapping[str, Any] | EffectSpec]) -> list[Rang
             raise ConfigError(
                 f"effects[{i}]: unknown effect {spec.name!r}; registered effects: {', '.join(sorted(_REGISTRY))}"
             )
-        if spec.name in seen:
+        key = spec.label or spec.name
+        if key in seen:
             raise ConfigError(
-                f"effects[{i}]: effect {spec.name!r} is listed twice; merge the entries"
+                f"effects[{i}]: effect {key!r} is listed twice; merge the entries or give each a distinct label"
             )
-        seen.add(spec.name)
-        effects.append(_REGISTRY[spec.name](spec.params, enabled=spec.enabled))
+        seen.add(key)
+        cls = _REGISTRY[spec.name]
+        if spec.label is not None and spec.label != spec.name and spec.label in _REGISTRY:
+            raise ConfigError(f"effects[{i}]: label {spec.label!r} is the name of another registered effect")
+        effects.append(cls(spec.params, enabled=spec.enabled, label=spec.label))
     return effects
 
 

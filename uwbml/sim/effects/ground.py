@@ -146,19 +146,25 @@ class GroundTwoRay(RangeEffect):
         ground_z_m: float = 0.0
         spreading_loss: bool = True
         samples_per_sigma: int = Field(default=25, ge=4)
+        scale: float = Field(default=1.0, description="multiplies the range offset (a fitted amplitude)")
+        missing_heights: Literal["error", "zero"] = Field(
+            default="error", description="links without heights above ground: raise, or offset 0"
+        )
 
     def apply(self, links, device, rng=None, *, state=None):
         p = self.params
         ha = links.anchor_height_m - p.ground_z_m
         ht = links.tag_height_m - p.ground_z_m
         bad = ~(np.isfinite(ha) & np.isfinite(ht) & (ha > 0) & (ht > 0))
-        if np.any(bad):
+        if np.any(bad) and p.missing_heights == "error":
             first = int(np.flatnonzero(bad)[0])
             raise DataValidationError(
                 f"ground_two_ray needs anchor and tag heights above ground_z_m={p.ground_z_m} m; "
                 f"{int(bad.sum())} links are not (first row {first}: anchor z {links.anchor_height_m[first]}, "
-                f"tag z {links.tag_height_m[first]}). Give 3-D positions or disable the effect"
+                f"tag z {links.tag_height_m[first]}). Give 3-D positions, set missing_heights: zero, "
+                "or disable the effect"
             )
+        ha, ht = np.where(bad, 1.0, ha), np.where(bad, 1.0, ht)
         dh = links.horizontal_distance_m
         delay = ground_excess_delay_s(dh, ha, ht)
         if p.eps_r is None:
@@ -177,4 +183,5 @@ class GroundTwoRay(RangeEffect):
         )
         with np.errstate(divide="ignore"):
             gain_db = 20.0 * np.log10(gain)
-        return self.result(C * shift, excess_delay_s=delay, gamma=gamma, peak_gain_db=gain_db)
+        shift = np.where(bad, 0.0, shift)
+        return self.result(p.scale * C * shift, excess_delay_s=delay, gamma=gamma, peak_gain_db=gain_db)

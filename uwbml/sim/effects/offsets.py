@@ -45,15 +45,20 @@ class ConstantOffset(RangeEffect):
 
 @register_effect
 class ScaleError(RangeEffect):
-    """Range scale error: ``measured = factor * true``, i.e. ``offset = (factor - 1) * d``."""
+    """Range scale error: ``measured = factor * true``, i.e. ``offset = (factor - 1) * d``.
+
+    ``per_device`` overrides ``factor`` for the listed device ids.
+    """
 
     name = "scale_error"
 
     class Params(EffectParams):
         factor: float = Field(default=1.0, gt=0)
+        per_device: dict[str, float] = Field(default_factory=dict)
 
     def apply(self, links, device, rng=None, *, state=None):
-        return self.result((self.params.factor - 1.0) * links.true_distance_m)
+        factor = self.params.per_device.get(device.id, self.params.factor)
+        return self.result((factor - 1.0) * links.true_distance_m)
 
 
 @register_effect

@@ -1,0 +1,152 @@
+"""The range model of ``diagnose``: fitted effects, --model input, model.yaml written back and run."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from test_diagnose import ANCHORS, NOISE, frame, inject
+
+from uwbml.cli import main
+from uwbml.devices import get_device
+from uwbml.diagnosis import diagnose, write_diagnosis_report
+from uwbml.diagnosis.model import RangeModel, load_range_model, predict_offsets
+from uwbml.errors import ConfigError, SimulationError
+from uwbml.sim.effects import apply_effects, build_effects
+from uwbml.sim.links import LinkBatch
+
+DW = get_device("dw1000")
+
+
+def links(n=6, **kw):
+    a = np.array([[0.0, 0.0, 2.0]] * n)
+    t = np.stack([np.linspace(1, 10, n), np.linspace(0, 3, n), np.full(n, 1.0)], 1)
+    return LinkBatch.from_positions(a, t, **kw)
+
+
+def offsets(spec, lb):
+    off, truth = apply_effects(build_effects([spec]), lb, DW, rng=0)
+    return off, truth
+
+
+def test_level_bias_curve_interpolates_and_is_flat_beyond_the_knots():
+    lb = links(4).with_(rx_power_dbm=np.array([-110.0, -90.0, -80.0, np.nan]))
+    off, _ = offsets({"name": "level_bias", "params": {"knots_dbm": [-100, -80], "values_m": [0.2, 0.0]}}, lb)
+    np.testing.assert_allclose(off, [0.2, 0.1, 0.0, 0.0])
+    with pytest.raises(ConfigError, match="strictly increasing"):
+        build_effects([{"name": "level_bias", "params": {"knots_dbm": [-80, -100], "values_m": [0, 0]}}])
+
+
+def test_condition_bias_time_drift_and_tabulated():
+    lb = links(4, condition=np.array(["los", "nlos", "ndp", "los"]), session=np.array(["a", "a", "b", "b"]),
+               time_s=np.array([10.0, 20.0, 5.0, 7.0]))
+    off, _ = offsets({"name": "condition_bias", "params": {"per_condition_m": {"nlos": 0.3}, "default_m": 0.01}}, lb)
+    np.testing.assert_allclose(off, [0.01, 0.3, 0.01, 0.01])
+    off, _ = offsets({"name": "time_drift", "params": {"a_m": 0.1, "b_m_per_s": 0.01, "session_start_s": {"a": 0.0}}}, lb)
+    np.testing.assert_allclose(off, [0.2, 0.3, 0.1, 0.12])  # session b starts at its first link (5 s)
+    spec = {"name": "tabulated_bias", "params": {"covariate": "true_distance_m", "kind": "numeric", "cuts": [5.0],
+                                                   "means_m": [-0.1, 0.1, 0.0]}}
+    off, _ = offsets(spec, lb)
+    np.testing.assert_allclose(off, np.where(lb.true_distance_m < 5.0, -0.1, 0.1))
+    with pytest.raises(SimulationError, match="covariate 'humidity' is not available"):
+        offsets({"name": "tabulated_bias", "params": {"covariate": "humidity", "kind": "categorical"}}, lb)
+
+
+def test_anchor_position_error_is_exact():
+    lb = links(5)
+    delta = np.array([0.3, -0.2, 0.1])
+    off, _ = offsets({"name": "anchor_position_error", "params": {"per_anchor_m": {str(i): list(delta) for i in ["A0", "A1", "A2", "A3", "A4"]}}}, lb)
+    exact = np.linalg.norm(lb.anchor_pos_m + delta - lb.tag_pos_m, axis=1) - lb.true_distance_m
+    np.testing.assert_allclose(off, exact, atol=1e-12)
+
+
+def test_labels_allow_one_effect_twice():
+    lb = links(3, anchor_id=np.array(["A0", "A1", "A0"]))
+    spec = [{"name": "constant_offset", "params": {"offset_m": 0.1}},
+            {"name": "constant_offset", "label": "constant_offset_2", "params": {"per_anchor_m": {"A1": 0.05}}}]
+    off, truth = apply_effects(build_effects(spec), lb, DW, rng=0)
+    np.testing.assert_allclose(off, [0.1, 0.15, 0.1])
+    assert "truth_constant_offset_2_m" in truth
+    with pytest.raises(ConfigError, match="listed twice"):
+        build_effects([spec[0], spec[0]])
+
+
+def two_effects(seed=0) -> pd.DataFrame:
+    df = frame(seed)
+    per_anchor = df.anchor_id.map({"A0": 0.10, "A1": -0.05, "A2": 0.20, "A3": 0.0}).to_numpy()
+    level = 0.25 * np.clip((df.rx_power_dbm.to_numpy() + 85.0) / 15.0, 0, 1) ** 2
+    return inject(df, per_anchor + level)
+
+
+def test_loop_residual_comes_from_the_written_config_and_converges(tmp_path):
+    df = two_effects()
+    rep = diagnose(df)
+    assert [s["effect"] for s in rep["steps"]][:2] in (["constant_offset", "level_bias"], ["level_bias", "constant_offset"])
+    assert all(s["config_vs_fit_max_abs_m"] < 1e-9 for s in rep["steps"])
+    write_diagnosis_report(rep, tmp_path)
+    model = load_range_model(tmp_path / "model.yaml")
+    assert [e["name"] for e in model.effects] == [s["model_effect"]["name"] for s in rep["steps"]]
+    # the written model predicts the measured ranges to the noise floor (in sample)
+    off, _ = predict_offsets(model, df)
+    resid = df.measured_distance_m - df.true_distance_m - off
+    assert np.sqrt(np.mean(resid**2)) <= 1.1 * NOISE
+    # starting from it, nothing is left to add
+    again = diagnose(df, model=model)
+    assert again["steps"] == [] and again["baseline"]["rmse_m"] <= 1.1 * NOISE
+    assert again["geometry_only"]["rmse_m"] > 3 * NOISE
+
+
+def test_model_option_declares_part_of_the_truth(tmp_path):
+    df = two_effects(1)
+    cfg = tmp_path / "declared.yaml"
+    cfg.write_text(yaml.safe_dump({"effects": [
+        {"name": "constant_offset", "params": {"per_anchor_m": {"A0": 0.10, "A1": -0.05, "A2": 0.20, "A3": 0.0}}}]}))
+    rep = diagnose(df, model=load_range_model(cfg))
+    assert rep["baseline"]["rmse_m"] < rep["geometry_only"]["rmse_m"]
+    assert rep["steps"][0]["effect"] == "level_bias"
+    assert rep["final"]["rmse_m"] <= 1.2 * NOISE
+    assert rep["model_effects"][0]["name"] == "constant_offset" and len(rep["model_effects"]) == len(rep["steps"]) + 1
+
+    from uwbml.io import write_parquet
+
+    data = df.drop(columns=["humidity_pct"]).assign(dataset="synthetic", epoch=np.arange(len(df)) // len(ANCHORS))
+    write_parquet(data, tmp_path / "d.parquet")
+    assert main(["diagnose", str(tmp_path / "d.parquet"), "--out", str(tmp_path / "rep"), "--model", str(cfg)]) == 0
+    out = json.loads((tmp_path / "rep" / "report.json").read_text())
+    assert out["steps"][0]["effect"] == "level_bias"
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("effects:\n  - {name: constnt_offset}\n")
+    assert main(["diagnose", str(tmp_path / "d.parquet"), "--out", str(tmp_path / "r2"), "--model", str(bad)]) == 2
+
+
+def test_written_model_runs_in_the_simulator(tmp_path):
+    from uwbml.sim.config import load_simulation_config
+    from uwbml.sim.simulator import simulate_links
+
+    rep = diagnose(two_effects())
+    write_diagnosis_report(rep, tmp_path)
+    cfg = load_simulation_config(tmp_path / "model.yaml")
+    lb = links(8, anchor_id=np.array(["A0", "A1", "A2", "A3"] * 2))
+    res = simulate_links(lb.with_(condition=np.full(8, "los")), "dw1000", rng=1, config=cfg)
+    table = res.table.to_pandas()
+    model = load_range_model(tmp_path / "model.yaml")
+    # every fitted effect ran in the simulator; the per-anchor offsets exactly as written
+    # (the level curve sees the simulator's own per-direction received power, so it is not compared)
+    for e in model.effects:
+        assert f"truth_{e.get('label') or e['name']}_m" in table.columns
+    co = next(e for e in model.effects if e["name"] == "constant_offset")["params"]
+    expect = co["offset_m"] + table["anchor_id"].map(co["per_anchor_m"]).to_numpy(float)
+    col = next(f"truth_{e.get('label') or e['name']}_m" for e in model.effects if e["name"] == "constant_offset")
+    np.testing.assert_allclose(table[col].to_numpy(float), expect, atol=1e-12)
+
+
+def test_range_model_rejects_bad_effects(tmp_path):
+    with pytest.raises(ConfigError, match="unknown parameter"):
+        RangeModel([{"name": "constant_offset", "params": {"offst_m": 1}}])
+    p = tmp_path / "m.yaml"
+    p.write_text("effects: 3\n")
+    with pytest.raises(ConfigError, match="must be a list"):
+        load_range_model(p)

@@ -1,0 +1,274 @@
+"""The range model ``uwbml diagnose`` starts from and writes back (issue 3, section 2).
+
+A range model is an effects config: ``predicted = true distance + sum of the
+effects' offsets``, each effect a registered simulator effect
+(:mod:`uwbml.sim.effects`).  The file is either a simulation config (any
+:class:`uwbml.sim.config.SimulationConfig` YAML; its ``effects`` list is the model
+and every other key is kept when the updated config is written, so ``uwbml
+simulate`` runs it) or a bare mapping ``{effects: [...], device: ID}``.  The
+default model is geometry only (no effects: predicted = true distance).
+
+Only the range-domain effects are used for prediction; a config's channel (and
+CIR mode) is not simulated per measured row.  Effects with per-measurement
+randomness (``empirical_error``, ``timestamp_quantisation`` noise, ...) add one
+seeded draw, not their mean: keep them out of a model meant to predict ranges.
+
+:func:`effect_spec` turns a diagnosis step (:class:`~uwbml.diagnosis.attribution.EffectFit`)
+into the registered effect that reproduces it, so the loop's residual after each
+step is computed from the written config itself.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from uwbml.config_files import read_yaml_mapping
+from uwbml.errors import ConfigError
+from uwbml.io.derived import derived_columns
+from uwbml.sim.effects import apply_effects, build_effects
+from uwbml.sim.links import LinkBatch
+
+from .attribution import EffectFit
+from .structure import _expand_diag, _is_scalar_column
+
+__all__ = ["RangeModel", "load_range_model", "model_covariates", "predict_offsets", "effect_spec"]
+
+#: device profile used for rows whose device id is not registered (only ground_two_ray reads it)
+FALLBACK_DEVICE = "dw1000"
+
+
+@dataclass(frozen=True)
+class RangeModel:
+    """An effects list (registry specs) plus the config it came from.
+
+    Attributes
+    ----------
+    effects : list of dict
+        ``{name, params[, label, enabled]}`` entries, validated by
+        :func:`uwbml.sim.effects.build_effects` on construction.
+    device : str or None
+        Profile for rows without a registered ``device`` value.
+    base : dict
+        The rest of the source config (kept when written back).
+    source : str or None
+        Where it was read from.
+    """
+
+    effects: list[dict[str, Any]] = field(default_factory=list)
+    device: str | None = None
+    base: dict[str, Any] = field(default_factory=dict)
+    source: str | None = None
+
+    def __post_init__(self) -> None:
+        build_effects(list(self.effects))  # validate names and parameters now
+
+    @property
+    def labels(self) -> list[str]:
+        return [e.get("label") or e["name"] for e in self.effects]
+
+    def with_effect(self, spec: Mapping[str, Any]) -> RangeModel:
+        """A copy with ``spec`` appended."""
+        return RangeModel([*self.effects, dict(spec)], self.device, self.base, self.source)
+
+    def to_config(self) -> dict[str, Any]:
+        """The config mapping to write (source keys kept, ``effects`` replaced)."""
+        out = dict(self.base)
+        if self.device is not None and "devices" not in out:
+            out["device"] = self.device
+        out["effects"] = [dict(e) for e in self.effects]
+        return out
+
+    def write(self, path: str | Path, *, header: str = "") -> Path:
+        """Write :meth:`to_config` as YAML (plain floats, strings, lists and maps)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        text = yaml.safe_dump(_plain(self.to_config()), sort_keys=False, default_flow_style=None, width=110)
+        path.write_text((header if header.endswith("\n") or not header else header + "\n") + text)
+        return path
+
+
+def _plain(x):
+    if isinstance(x, Mapping):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def load_range_model(path: str | Path) -> RangeModel:
+    """Read a model config (simulation config or ``{effects: [...]}``).
+
+    Raises
+    ------
+    ConfigError
+        Not a mapping, no ``effects`` list, or an invalid effect (the message names it).
+    """
+    path = Path(path)
+    raw = read_yaml_mapping(path, "model config", expect="a mapping with an 'effects' list")
+    effects = raw.get("effects", [])
+    if not isinstance(effects, list):
+        raise ConfigError(f"model config {path}: 'effects' must be a list of {{name, params}} mappings")
+    device = raw.get("device")
+    if device is None and isinstance(raw.get("devices"), list) and len(raw["devices"]) == 1:
+        device = raw["devices"][0]
+    base = {k: v for k, v in raw.items() if k not in ("effects", "device")}
+    try:
+        return RangeModel([dict(e) for e in effects], device, base, str(path))
+    except ConfigError as exc:
+        raise ConfigError(f"model config {path}: {exc}") from None
+
+
+def model_covariates(df: pd.DataFrame) -> pd.DataFrame:
+    """The covariates fitted effects may read: scalar columns, derived geometry, ``diag.*``,
+    ``time_in_session_s``; indexed 0..n-1."""
+    scalar = [c for c in df.columns if c != "diag" and _is_scalar_column(df[c])]
+    parts = [df[scalar].reset_index(drop=True), derived_columns(df).reset_index(drop=True)]
+    if "diag" in df.columns:
+        parts.append(_expand_diag(df["diag"]).reset_index(drop=True))
+    out = pd.concat(parts, axis=1)
+    out = out.loc[:, ~out.columns.duplicated(keep="last")]
+    if "time_s" in out.columns:
+        t = pd.to_numeric(out["time_s"], errors="coerce")
+        sess = out["session"].astype(str) if "session" in out.columns else pd.Series("", index=out.index)
+        out["time_in_session_s"] = t - t.groupby(sess).transform("min")
+    return out
+
+
+def _links(df: pd.DataFrame, cov: pd.DataFrame) -> LinkBatch:
+    n = len(df)
+
+    def num(name):
+        return pd.to_numeric(df[name], errors="coerce").to_numpy(float) if name in df.columns else np.full(n, np.nan)
+
+    def txt(name, default):
+        return df[name].astype(str).to_numpy() if name in df.columns else np.full(n, default)
+
+    a = np.stack([num("anchor_x_m"), num("anchor_y_m"), num("anchor_z_m")], 1)
+    t = np.stack([num("tag_x_m"), num("tag_y_m"), num("tag_z_m")], 1)
+    d = cov["true_distance_m"].to_numpy(float)
+    no_xy = ~(np.isfinite(a[:, :2]).all(1) & np.isfinite(t[:, :2]).all(1))
+    # rows known only by their distance: anchor at the origin, tag at (d, 0, 0)
+    a[no_xy] = 0.0
+    t[no_xy] = np.stack([np.nan_to_num(d[no_xy]), np.zeros(no_xy.sum()), np.zeros(no_xy.sum())], 1)
+    no_z = ~(np.isfinite(a[:, 2]) & np.isfinite(t[:, 2]))
+    a[no_z, 2] = 0.0
+    t[no_z, 2] = 0.0
+    epoch = pd.to_numeric(df["epoch"], errors="coerce").fillna(0).to_numpy(np.int64) if "epoch" in df.columns else np.arange(n)
+    return LinkBatch(
+        anchor_pos_m=a, tag_pos_m=t, anchor_id=txt("anchor_id", ""), tag_id=txt("tag_id", ""),
+        condition=txt("condition", "unknown"), session=txt("session", ""), epoch=epoch,
+        time_s=num("time_s"), rx_power_dbm=num("rx_power_dbm"), fp_power_dbm=num("fp_power_dbm"),
+        extra={"covariates": cov},
+    )
+
+
+def predict_offsets(
+    model: RangeModel, df: pd.DataFrame, *, covariates: pd.DataFrame | None = None
+) -> tuple[np.ndarray, list[str]]:
+    """Sum of the model's range offsets (m) for each row of a data-contract frame.
+
+    ``predicted_distance = true_distance + offsets``.  Rows are grouped by their
+    ``device`` value; an unregistered device uses ``model.device`` or
+    :data:`FALLBACK_DEVICE` (reported in the returned notes).
+
+    Returns
+    -------
+    offsets : ndarray of shape (len(df),)
+    notes : list of str
+    """
+    from uwbml.devices import get_device
+
+    n = len(df)
+    if not model.effects:
+        return np.zeros(n), []
+    cov = model_covariates(df) if covariates is None else covariates
+    if len(cov) != n:
+        raise ValueError(f"covariates have {len(cov)} rows, the frame {n}")
+    effects = build_effects(list(model.effects))
+    dev_col = df["device"].astype(str).to_numpy() if "device" in df.columns else np.full(n, model.device or FALLBACK_DEVICE)
+    out = np.zeros(n)
+    notes = []
+    for dev_id in np.unique(dev_col):
+        rows = np.flatnonzero(dev_col == dev_id)
+        try:
+            dev = get_device(dev_id)
+        except Exception:
+            fb = model.device or FALLBACK_DEVICE
+            dev = get_device(fb)
+            notes.append(f"{rows.size} rows of unregistered device {dev_id!r} predicted with the {fb!r} profile")
+        sub = df.iloc[rows]
+        links = _links(sub, cov.iloc[rows].reset_index(drop=True))
+        off, _ = apply_effects(effects, links, dev, rng=0)
+        out[rows] = off
+    return out, notes
+
+
+# ---- diagnosis step -> registered effect ----------------------------------------------
+
+_OFFSET_KEYS = {"anchor_id": "per_anchor_m", "tag_id": "per_tag_m", "device": "per_device_m"}
+
+
+def effect_spec(fit: EffectFit, df: pd.DataFrame, *, label: str | None = None) -> dict[str, Any]:
+    """The registered effect (``{name, params[, label]}``) that reproduces ``fit.predict(df)``.
+
+    ``df`` is the frame the effect was fitted on (session start times of a time drift
+    are taken from it).
+    """
+    eff, p = fit.effect, fit.params
+    if eff == "constant_offset" and "offsets" not in p:
+        spec = {"name": "constant_offset", "params": {"offset_m": float(p["offset"])}}
+    elif eff == "constant_offset" and p["column"] in _OFFSET_KEYS:
+        mu = float(p["default"])
+        spec = {"name": "constant_offset",
+                "params": {"offset_m": mu, _OFFSET_KEYS[p["column"]]: {k: float(v) - mu for k, v in p["offsets"].items()}}}
+    elif eff == "nlos_bias":
+        spec = {"name": "condition_bias",
+                "params": {"per_condition_m": {k: float(v) for k, v in p["offsets"].items()}, "default_m": float(p["default"])}}
+    elif eff == "range_scale":
+        params: dict[str, Any] = {"factor": 1.0 + float(p["k"])}
+        if "k_per_level" in p:
+            params["per_device"] = {k: 1.0 + float(v) for k, v in p["k_per_level"].items()}
+        spec = {"name": "scale_error", "params": params}
+    elif eff == "level_bias":
+        spec = {"name": "level_bias",
+                "params": {"covariate": "rx_power_dbm", "knots_dbm": [float(v) for v in p["knots_dbm"]],
+                           "values_m": [float(v) for v in p["values_m"]]}}
+    elif eff == "time_drift":
+        t = pd.to_numeric(df["time_s"], errors="coerce")
+        sess = df["session"].astype(str) if "session" in df.columns else pd.Series("", index=df.index)
+        starts = t.groupby(sess).min()
+        spec = {"name": "time_drift",
+                "params": {"a_m": float(p["a_m"]), "b_m_per_s": float(p["b_m_per_s"]),
+                           "per_session": {k: [float(v[0]), float(v[1])] for k, v in p.get("per_level", {}).items()},
+                           "session_start_s": {str(k): float(v) for k, v in starts.items() if np.isfinite(v)}}}
+    elif eff == "anchor_position":
+        spec = {"name": "anchor_position_error",
+                "params": {"per_anchor_m": {k: [None if v is None else float(v) for v in d] for k, d in p["deltas_m"].items()}}}
+    elif eff == "ground_two_ray":
+        spec = {"name": "ground_two_ray",
+                "params": {"reflection_coefficient": float(p["reflection_coefficient"]), "scale": float(p["amplitude"]),
+                           "ground_z_m": float(p.get("ground_z_m", 0.0)), "samples_per_sigma": 10,
+                           "missing_heights": "zero"}}
+    elif eff.startswith("flexible:"):
+        cov = eff.split(":", 1)[1]
+        if p["kind"] == "categorical":
+            params = {"covariate": cov, "kind": "categorical", "levels_m": {k: float(v) for k, v in p["means"].items()},
+                      "default_m": float(p["default"])}
+        else:
+            params = {"covariate": cov, "kind": "numeric", "cuts": [float(v) for v in p["cuts"]],
+                      "means_m": [float(v) for v in p["means"]], "default_m": float(p["default"])}
+        spec = {"name": "tabulated_bias", "params": params}
+    else:
+        raise ConfigError(f"no registered effect reproduces diagnosis effect {eff!r}")
+    if label is not None and label != spec["name"]:
+        spec["label"] = label
+    return spec
