@@ -76,10 +76,17 @@ def _cmd_diagnose(args) -> int:
         rep = diagnose(df, model=model, max_steps=args.max_steps, groups=args.groups, rng=args.seed)
     except ValueError as exc:
         raise UwbmlError(f"{src}: {exc}") from None
+    if "cir_re" in df.columns and df["cir_re"].notna().any() and not args.no_cir:
+        from .diagnosis import cir_level_report
+
+        rep["cir_level"] = cir_level_report(df, quick=args.quick_cir, rng=args.seed)
     path = write_diagnosis_report(rep, args.out, df=df)
     summary = {"report": str(path), "n_rows": rep["n_rows"], "excluded_rows": rep["excluded_rows"],
                "baseline_rmse_m": rep["baseline"]["rmse_m"], "final_rmse_m": rep["final"]["rmse_m"],
                "effects": [s["effect"] for s in rep["steps"]]}
+    if "cir_level" in rep:
+        c = rep["cir_level"]
+        summary["cir_level"] = {k: {m: c[k].get(m) for m in ("distance", "auc")} for k in ("before", "after") if k in c}
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -132,6 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--max-steps", type=int, default=5, help="most effects added (default 5)")
     g.add_argument("--groups", default=None, help="CV group column (default: session, else tag geometry)")
     g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--no-cir", action="store_true",
+                   help="skip the CIR-level comparison (run when the data has cir_re: measured vs simulated CIRs)")
+    g.add_argument("--quick-cir", action="store_true", help="CIR level on a subsample with a shorter fit")
     g.set_defaults(func=_cmd_diagnose)
 
     v = sub.add_parser("devices", help="list the device profiles")

@@ -90,6 +90,15 @@ class LinkBudget(_Frozen):
     detection_snr_db: float = Field(
         description="peak SNR below which preamble acquisition fails (link lost)"
     )
+    cir_dynamic_range_db: float | None = Field(
+        default=None,
+        gt=0,
+        description=(
+            "peak-to-floor ratio of a signal-dependent noise floor in the reported CIR "
+            "(AGC + coarse ADC quantisation, code sidelobes): noise std^2 = thermal^2 + "
+            "(peak 10^(-DR/20))^2; None: thermal noise only. Coherent CIRs only."
+        ),
+    )
 
 
 class RadioMode(_Frozen):

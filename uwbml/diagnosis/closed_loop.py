@@ -138,15 +138,18 @@ def _write_fitted(rep: dict[str, Any], path: Path, dataset: ClosedLoopDataset, q
                      f"RMSE {s['rmse_m']:.4f}, MAE {s['mae_m']:.4f}, P95 {s['p95_abs_m']:.4f} m")
     rep["_model"].write(path, header="\n".join(lines))
     cir = rep.get("cir_level") or {}
-    if cir.get("fitted_overrides") is not None:
+    if cir.get("overrides") is not None:
         import yaml
 
         cpath = path.with_name(path.stem + "_channel.yaml")
-        head = (f"# Channel/device configuration for {dataset.name} fitted at CIR level "
-                f"(uwbml.diagnosis.cir_level): distance {cir.get('before', {}).get('distance')} -> "
-                f"{cir.get('after', {}).get('distance')} (held-out rows)\n")
-        cpath.write_text(head + yaml.safe_dump(json.loads(json.dumps(cir["fitted_overrides"], default=float)),
-                                               sort_keys=False))
+        b, a = cir.get("before", {}), cir.get("after", {})
+        head = (f"# Channel/device configuration for {dataset.name} fitted at CIR level (uwbml.diagnosis.cir_level).\n"
+                "# Apply with uwbml.diagnosis.cir_level.CirSetup().with_overrides(overrides).\n"
+                f"# Held-out sessions: distance {b.get('distance'):.3f} -> {a.get('distance'):.3f}, "
+                f"per-condition {b.get('condition_distance'):.3f} -> {a.get('condition_distance'):.3f}, "
+                f"AUC {b.get('auc'):.3f} -> {a.get('auc'):.3f}\n")
+        body = {"device": cir.get("device"), "condition_map": cir.get("condition_map"), "overrides": cir["overrides"]}
+        cpath.write_text(head + yaml.safe_dump(json.loads(json.dumps(body, default=float)), sort_keys=False))
 
 
 def summary(rep: dict[str, Any]) -> dict[str, Any]:
@@ -158,8 +161,10 @@ def summary(rep: dict[str, Any]) -> dict[str, Any]:
            "runtime_s": rep.get("runtime_s")}
     cir = rep.get("cir_level")
     if cir and "before" in cir:
-        out["cir_level"] = {"before": {k: cir["before"].get(k) for k in ("distance", "auc")},
-                            "after": {k: cir.get("after", {}).get(k) for k in ("distance", "auc")}}
+        keys = ("distance", "condition_distance", "auc")
+        out["cir_level"] = {"before": {k: cir["before"].get(k) for k in keys},
+                            "after": {k: cir.get("after", {}).get(k) for k in keys},
+                            "overrides": cir.get("overrides")}
     return out
 
 

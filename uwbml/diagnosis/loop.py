@@ -44,6 +44,10 @@ REMAINING_TOP = 10
 #: group-CV RMSE by at least this fraction (structure in a combination of covariates,
 #: e.g. the ground two-ray term of heights and distance)
 LIBRARY_MIN_GAIN = 0.03
+#: every step must lower the group-CV RMSE of the residual by at least this fraction
+#: (i.e. explain about 4 % of the remaining variance): the parsimony floor that stops
+#: the loop adding ever smaller tabulated corrections
+MIN_STEP_GAIN = 0.02
 
 
 def metrics(err: np.ndarray) -> dict[str, float]:
@@ -148,6 +152,35 @@ def confounders(cands: pd.DataFrame, name: str, *, codes: np.ndarray | None = No
         var = float(np.var(yv))
         joint = float(1.0 - np.mean((yv - pred) ** 2) / var) if var > 0 else None
     return {"covariate": name, "joint_r2": joint, "within_group_share": within, "top": assoc[:top]}
+
+
+def level_reference(params: dict[str, Any], devices: np.ndarray) -> dict[str, Any] | None:
+    """A fitted level-bias curve beside the registered APS011 table (``rsl_bias``) of the device.
+
+    Only when every row is one registered device that ``rsl_bias`` covers; the
+    comparison removes each curve's mean (a constant is an antenna-delay offset,
+    not a level effect).  Returns ``None`` otherwise.
+    """
+    from uwbml.devices import get_device
+    from uwbml.sim.effects import RslBias, load_range_bias_table, rsl_range_bias_m
+
+    uniq = np.unique(np.asarray(devices).astype(str))
+    if uniq.size != 1:
+        return None
+    try:
+        dev = get_device(str(uniq[0]))
+        key = RslBias().row_key(dev)
+        table = load_range_bias_table()
+        knots = np.asarray(params["knots_dbm"], float)
+        ref = rsl_range_bias_m(knots, table.rsl_dbm, table.row_m(key))
+    except Exception:  # device not covered by APS011
+        return None
+    fit = np.asarray(params["values_m"], float)
+    diff = (fit - fit.mean()) - (ref - ref.mean())
+    return {"table": f"APS011 {key} (configs/effects/aps011_range_bias.yaml)", "device": dev.id,
+            "knots_dbm": knots.tolist(), "aps011_m": ref.tolist(), "fitted_m": fit.tolist(),
+            "shape_rms_diff_m": float(np.sqrt(np.mean(diff**2))),
+            "fitted_span_m": float(np.ptp(fit)), "aps011_span_m": float(np.ptp(ref))}
 
 
 def _remaining(ranked: pd.DataFrame | None) -> list[dict[str, Any]]:
@@ -299,9 +332,9 @@ def diagnose(
             top_r2 = float(expl["r2_oos"].iloc[0])
             fit = fit_best_effect(work, resid, groups=groups, top_covariates=top, penalty_m=penalty_m,
                                   rng=gen, n_splits=n_splits)
-        if not fit.cv_rmse_m < fit.baseline_cv_rmse_m:
-            stop = (f"best fit ({fit.effect}) does not lower the CV RMSE "
-                    f"({fit.cv_rmse_m:.4g} >= {fit.baseline_cv_rmse_m:.4g} m)")
+        if not fit.cv_rmse_m < (1.0 - MIN_STEP_GAIN) * fit.baseline_cv_rmse_m:
+            stop = (f"best fit ({fit.effect}) does not lower the CV RMSE by {MIN_STEP_GAIN:.0%} "
+                    f"({fit.cv_rmse_m:.4g} vs {fit.baseline_cv_rmse_m:.4g} m)")
             break  # the ranking above is still the remaining structure
         oos_total += fit.cv_predict(work, resid, folds)
         spec = effect_spec(fit, work, label=_label(model, _spec_name(fit, work)))
@@ -325,13 +358,16 @@ def diagnose(
                 )
         else:
             conf = None
+        ref = level_reference(fit.params, work["device"].to_numpy()) if (
+            fit.effect == "level_bias" and "device" in work.columns) else None
         steps.append(
             {"effect": fit.effect, "covariates": list(fit.covariates), "params": fit.params,
              "explained": fit.explained, **metrics(y - oos_total),
              "model_effect": spec, "config_vs_fit_max_abs_m": mismatch,
              "top_covariate": top[0], "top_r2_oos": top_r2,
              "cv_rmse_m": fit.cv_rmse_m, "cv_rmse_before_m": fit.baseline_cv_rmse_m,
-             "n_params": fit.n_params, **({"confounders": conf} if conf is not None else {})}
+             "n_params": fit.n_params, **({"confounders": conf} if conf is not None else {}),
+             **({"reference": ref} if ref is not None else {})}
         )
     else:
         ranked = rank(resid)

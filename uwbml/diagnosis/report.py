@@ -78,21 +78,37 @@ def _markdown(rep: dict[str, Any], figures: list[str]) -> str:
 
 
 def _cir_markdown(c: dict[str, Any]) -> str:
-    """A short summary of a ``cir_level`` section (measured vs simulated CIR features)."""
+    """A summary of a ``cir_level`` section (measured vs simulated CIR features, before/after the fit)."""
     if "error" in c:
         return f"## CIR level\n\nNot compared: {c['error']}\n"
-    out = ["## CIR level (measured vs simulated CIRs)", ""]
     before, after = c.get("before", {}), c.get("after", {})
-    out.append(f"Distance (mean normalised Wasserstein): before {_fmt(before.get('distance'))}, "
-               f"after {_fmt(after.get('distance'))}; classifier two-sample AUC before {_fmt(before.get('auc'))}, "
-               f"after {_fmt(after.get('auc'))}.")
+    out = ["## CIR level (measured vs simulated CIRs, held-out sessions)", "",
+           f"{c.get('n_measured')} measured CIRs of device `{c.get('device')}` against CIRs simulated for the same "
+           f"geometry and condition (condition map {c.get('condition_map')}).  Distance = mean over features of the "
+           "Wasserstein distance divided by the measured feature's IQR; AUC = cross-validated classifier "
+           "telling measured from simulated (0.5: indistinguishable).", "",
+           "| | distance | per-condition distance | AUC |", "|---|---|---|---|",
+           f"| before | {_fmt(before.get('distance'))} | {_fmt(before.get('condition_distance'))} | {_fmt(before.get('auc'))} |",
+           f"| after | {_fmt(after.get('distance'))} | {_fmt(after.get('condition_distance'))} | {_fmt(after.get('auc'))} |",
+           "", "| feature | Wasserstein before | after |", "|---|---|---|"]
+    for f, v in (before.get("wasserstein") or {}).items():
+        out.append(f"| {f} | {_fmt(v)} | {_fmt((after.get('wasserstein') or {}).get(f))} |")
+    pc_b, pc_a = before.get("per_condition") or {}, after.get("per_condition") or {}
+    if pc_b:
+        out += ["", "| condition | distance before | after | AUC before | after |", "|---|---|---|---|---|"]
+        for k, v in pc_b.items():
+            a = pc_a.get(k, {})
+            out.append(f"| {k} | {_fmt(v.get('distance'))} | {_fmt(a.get('distance'))} | {_fmt(v.get('auc'))} | "
+                       f"{_fmt(a.get('auc'))} |")
     sens = c.get("sensitivity") or []
     if sens:
-        out += ["", "| parameter | moves the distance by |", "|---|---|"]
-        for r in sens[:8]:
-            out.append(f"| {r.get('parameter')} | {_fmt(r.get('moves', r.get('effect')))} |")
-    if c.get("fitted_overrides") is not None:
-        out += ["", f"Fitted overrides: `{json.dumps(_jsonable(c['fitted_overrides']))[:400]}`"]
+        out += ["", "Which parameter moves the distance (same seed, one parameter at a time):", "",
+                "| parameter | improvement | largest change | best value |", "|---|---|---|---|"]
+        for r in sens[:12]:
+            out.append(f"| {r.get('parameter')} | {_fmt(r.get('improvement'))} | {_fmt(r.get('effect'))} | "
+                       f"{r.get('best_value')} |")
+    if c.get("overrides") is not None:
+        out += ["", f"Fitted overrides: `{json.dumps(_jsonable(c['overrides']))[:400]}`"]
     return "\n".join(out) + "\n"
 
 

@@ -470,6 +470,25 @@ def _noise_estimate_draw(device: DeviceProfile, n: int, rng: np.random.Generator
     return mu_hat, np.maximum(sd_hat, 0.1 * sd)
 
 
+def signal_floor_std(device: DeviceProfile, clean_peak: np.ndarray) -> np.ndarray | None:
+    """Per-row std (per real dimension) of the signal-dependent CIR noise floor, or None.
+
+    ``device.link.cir_dynamic_range_db`` = DR: the floor's power is the clean peak
+    power minus DR dB, i.e. std = ``peak * 10^(-DR/20) / sqrt(2)`` per real
+    dimension of a complex CIR (``peak * 10^(-DR/20)`` for a real one).
+    """
+    dr = device.link.cir_dynamic_range_db
+    if dr is None:
+        return None
+    if device.cir_kind == "energy":
+        raise ValueError(
+            f"device {device.id!r}: link.cir_dynamic_range_db applies to coherent CIRs only, "
+            f"not cir_kind 'energy'"
+        )
+    dims = 2.0 if device.cir_kind == "complex_baseband" else 1.0
+    return np.asarray(clean_peak, float) * 10.0 ** (-dr / 20.0) / np.sqrt(dims)
+
+
 def detect_in_window(
     noiseless,
     device: DeviceProfile,
@@ -477,6 +496,7 @@ def detect_in_window(
     rng: RNGLike,
     *,
     first_tap: int = 0,
+    extra_noise_std: np.ndarray | None = None,
 ) -> Detection:
     """Second direction of an exchange: same channel, fresh noise, detection only.
 
@@ -495,6 +515,9 @@ def detect_in_window(
     rng : Generator, int or None
     first_tap : int
         Buffer index of ``noiseless``'s first column; earlier taps are zero.
+    extra_noise_std : ndarray of shape (n,), optional
+        Per-row noise std (per real dimension) added to the thermal noise: the
+        signal-dependent floor of :func:`signal_floor_std` (coherent CIRs).
     """
     rng = as_generator(rng)
     back = int(round(device.toa.back_search_ns / device.cir_period_ns))
@@ -506,8 +529,15 @@ def detect_in_window(
     idx = start[:, None] + np.arange(lo_m + hi_m + 1)[None, :]
     sd = np.sqrt(noise_power_mw(device) / 2.0)
     win = [add_noise(_taps_at(t, idx, first_tap), sd, rng) for t in tones]
-    samples = energy_samples(win) if device.cir_kind == "energy" else win[0]
     noise = _noise_estimate_draw(device, n, rng)
+    if extra_noise_std is not None:
+        extra = np.asarray(extra_noise_std, dtype=np.float32)[:, None]
+        for w in win:
+            floor = np.empty(w.shape, dtype=w.dtype)
+            gaussian_fill(floor.view(np.float32), 1.0, rng)
+            w += floor * extra
+        noise = (noise[0], noise[1] * np.sqrt(1.0 + (np.asarray(extra_noise_std, float) / sd) ** 2))
+    samples = energy_samples(win) if device.cir_kind == "energy" else win[0]
     det = detect_first_path(samples, device, noise=noise)
     off = start.astype(float)
     return Detection(

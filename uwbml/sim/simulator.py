@@ -19,7 +19,7 @@ from ..channel.link import check_distances, propagate
 from ..channel.pathloss import SPEED_OF_LIGHT_M_S
 from ..devices import DeviceProfile, get_device
 from ..errors import SimulationError
-from ..rng import RNGLike, as_generator, child_seed
+from ..rng import RNGLike, as_generator, child_seed, gaussian_fill
 from .cir import (
     crossing_lead_taps,
     detect_first_path,
@@ -29,6 +29,7 @@ from .cir import (
     noisy_planes,
     ray_floor_gain,
     render_cir_window,
+    signal_floor_std,
     tx_power_mw,
 )
 from .config import SimulationConfig
@@ -377,7 +378,9 @@ def _cir_block(links, dev, rng, cfg, materials, repeats, cir_re, cir_im):
     # first direction: the full noisy buffer, in float32 planes (noisy_planes); coherent
     # chips write it straight into the output rows
     planes = None
+    floor_sd = None
     if dev.cir_kind == "energy":
+        signal_floor_std(dev, np.zeros(0))  # raises if a floor is configured for an energy CIR
         clean_r = [c[src] for c in clean] if repeats > 1 else clean
         energy = np.zeros((n, taps_n), dtype=np.float32)
         for c in clean_r:  # mean energy of the tones (energy_samples), accumulated in place
@@ -389,9 +392,16 @@ def _cir_block(links, dev, rng, cfg, materials, repeats, cir_re, cir_im):
         clean_r = clean[src] if repeats > 1 else clean
         out = [cir_re, cir_im] if cir_im is not None else [cir_re] if cir_re is not None else None
         planes = noisy_planes(clean_r, first, taps_n, sd, rng, out=out)
+        floor_sd = signal_floor_std(dev, _row_max(np.abs(clean_r)))
+        if floor_sd is not None:  # signal-dependent floor (link.cir_dynamic_range_db)
+            extra = floor_sd.astype(np.float32)[:, None]
+            for plane in planes:
+                noise = np.empty_like(plane)
+                gaussian_fill(noise, 1.0, rng)
+                plane += noise * extra
         stat = mag = _magnitude(planes)
     det_a = detect_first_path(None, dev, statistic=stat)
-    det_b = detect_in_window(clean_r, dev, det_a.peak_index, rng, first_tap=first)
+    det_b = detect_in_window(clean_r, dev, det_a.peak_index, rng, first_tap=first, extra_noise_std=floor_sd)
 
     # acquisition: the true peak SNR of the link must reach the detection SNR (the
     # noiseless CIR is zero before `first`)
