@@ -25,7 +25,8 @@ def test_closed_loop_script_quick(tmp_path, monkeypatch, script, dataset, min_ga
     root = data_root(required=False)
     if root is None or not (root / dataset).is_dir():
         pytest.skip(f"{dataset} data not under the data root (set UWBML_DATA)")
-    monkeypatch.setattr(sys, "argv", [script, "--out", str(tmp_path / "o"), "--quick"])
+    cfg = tmp_path / "fitted" / f"{dataset}.yaml"
+    monkeypatch.setattr(sys, "argv", [script, "--out", str(tmp_path / "o"), "--quick", "--write-config", str(cfg)])
     with pytest.raises(SystemExit) as ex:
         runpy.run_path(str(repo_root() / "experiments" / script), run_name="__main__")
     assert ex.value.code == 0
@@ -33,3 +34,17 @@ def test_closed_loop_script_quick(tmp_path, monkeypatch, script, dataset, min_ga
     assert set(rep) >= {"n_rows", "target", "baseline", "steps", "final", "remaining_structure"}
     assert rep["n_rows"] > min_rows
     assert rep["steps"] and rep["final"]["rmse_m"] < min_gain * rep["baseline"]["rmse_m"]
+    # the found effects as a runnable model: registered effects, reloaded and re-predicting
+    from uwbml.diagnosis.model import load_range_model
+
+    model = load_range_model(cfg)
+    assert [e["name"] for e in model.effects] == [s["model_effect"]["name"] for s in rep["steps"]]
+    assert (tmp_path / "o" / "model.yaml").exists() and (tmp_path / "o" / "simulator_model.yaml").exists()
+    # the loop from the simulator itself: measured minus the mean simulated range per geometry
+    sim = rep["simulator_loop"]
+    assert sim["steps"] and sim["final"]["rmse_m"] < sim["baseline"]["rmse_m"]
+    if dataset == "kolakowski2018":
+        cir = rep["cir_level"]
+        assert cir["after"]["condition_distance"] <= cir["before"]["condition_distance"]
+        assert (tmp_path / "fitted" / "kolakowski2018_channel.yaml").exists()
+        assert sim["setup"] == "CIR-level fitted setup"

@@ -150,3 +150,38 @@ def test_range_model_rejects_bad_effects(tmp_path):
     p.write_text("effects: 3\n")
     with pytest.raises(ConfigError, match="must be a list"):
         load_range_model(p)
+
+
+def test_simulator_as_the_model_leaves_only_the_undeclared_effect():
+    """Measured = one simulated draw per row (DW1000, LOS and concrete, 802.15.4a office) plus an
+    undeclared per-anchor offset.  With ``simulate:`` the model predicts each geometry's mean
+    simulated error, so the concrete NLOS bias is predicted and the offset is what is left."""
+    from uwbml.diagnosis.cir_level import simulate_matching
+
+    g = np.random.default_rng(3)
+    rows = []
+    for s in range(4):
+        for k in range(12):
+            tx, ty = g.uniform(2, 10), g.uniform(2, 10)
+            cond = "concrete" if k % 3 == 0 else "los"
+            for a, (ax, ay, az) in ANCHORS.items():
+                rows.append(dict(session=f"s{s}", anchor_id=a, tag_id=f"T{k}", device="dw1000", condition=cond,
+                                 anchor_x_m=ax, anchor_y_m=ay, anchor_z_m=az, tag_x_m=tx, tag_y_m=ty, tag_z_m=1.0,
+                                 time_s=float(k)))
+    geo = pd.DataFrame(rows)
+    meas = simulate_matching(geo.loc[np.repeat(geo.index, 3)].reset_index(drop=True), rng=11)
+    src = geo.loc[np.repeat(geo.index, 3)].reset_index(drop=True).iloc[meas["epoch"].to_numpy()].reset_index(drop=True)
+    df = src.assign(true_distance_m=meas["true_distance_m"].to_numpy(), rx_power_dbm=meas["rx_power_dbm"].to_numpy(),
+                    measured_distance_m=meas["measured_distance_m"].to_numpy())
+    inj = {"A0": 0.15, "A1": -0.10, "A2": 0.0, "A3": 0.25}
+    df["measured_distance_m"] += df.anchor_id.map(inj)
+    model = RangeModel(simulate={"draws": 16, "seed": 0})
+    rep = diagnose(df, model=model, max_steps=2)
+    geo_only = diagnose(df, max_steps=0)
+    assert rep["baseline"]["rmse_m"] < geo_only["baseline"]["rmse_m"]  # the NLOS bias is in the model
+    first = rep["steps"][0]
+    assert (first["effect"], first["covariates"]) == ("constant_offset", ["anchor_id"])
+    p = first["model_effect"]["params"]
+    got = {a: p["offset_m"] + p["per_anchor_m"][a] for a in inj}
+    # 3 draws x 48 geometries per anchor; the sim's own per-geometry spread (a few cm) bounds this
+    assert all(abs(got[a] - inj[a]) < 0.05 for a in inj), got

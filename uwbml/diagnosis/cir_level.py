@@ -651,10 +651,40 @@ DEFAULT_PARAMETERS: tuple[CirParameter, ...] = (
 )
 
 
-def _distance(meas_feats, frame, setup, rng, classifier=False):
-    """:func:`compare_cir_features` of ``frame`` against its simulation under ``setup``."""
+def _distance(meas_feats, frame, setup, rng, classifier=False, range_errors=False):
+    """:func:`compare_cir_features` of ``frame`` against its simulation under ``setup``
+    (with ``range_errors``, also the range errors of the same simulation)."""
     sim = simulate_matching(frame, setup=setup, rng=rng)
-    return compare_cir_features(meas_feats, cir_level_features(sim), classifier=classifier, rng=rng)
+    out = compare_cir_features(meas_feats, cir_level_features(sim), classifier=classifier, rng=rng)
+    if range_errors:
+        out["range_error"] = range_error_comparison(frame, sim)
+    return out
+
+
+def range_error_comparison(measured: pd.DataFrame, simulated: pd.DataFrame) -> dict:
+    """Measured vs simulated range error (``measured - true``, m) per condition.
+
+    Per condition: the median of each, and the 1-D Wasserstein distance between the
+    two error distributions (m); ``"all"`` pools the rows.  The simulated rows are
+    :func:`simulate_matching`'s (same geometry and condition label).
+    """
+    from scipy.stats import wasserstein_distance
+
+    def err(f):
+        return pd.to_numeric(f["measured_distance_m"], errors="coerce").to_numpy(float) - \
+            pd.to_numeric(f["true_distance_m"], errors="coerce").to_numpy(float)
+
+    em, es = err(measured), err(simulated)
+    cm = measured["condition"].astype(str).to_numpy() if "condition" in measured.columns else np.full(len(em), "all")
+    cs = simulated["condition"].astype(str).to_numpy() if "condition" in simulated.columns else np.full(len(es), "all")
+    out = {}
+    for c in [*sorted(set(cm)), "all"]:
+        a = em[np.isfinite(em) & ((cm == c) | (c == "all"))]
+        b = es[np.isfinite(es) & ((cs == c) | (c == "all"))]
+        if a.size and b.size:
+            out[c] = {"measured_median_m": float(np.median(a)), "simulated_median_m": float(np.median(b)),
+                      "wasserstein_m": float(wasserstein_distance(a, b)), "n_measured": int(a.size), "n_simulated": int(b.size)}
+    return out
 
 
 def _score(meas_feats, frame, setup, rng) -> float:
@@ -849,8 +879,8 @@ def fit_cir_configuration(
                 history.append({"round": r, "parameter": p.key, "value": _plain(now_best), "distance": float(d)})
     setup_after = setup.with_overrides(overrides, dev_id)
     meas_test = cir_level_features(test_f)
-    before = _distance(meas_test, test_f, setup, seed + 1, classifier=True)
-    after = _distance(meas_test, test_f, setup_after, seed + 1, classifier=True)
+    before = _distance(meas_test, test_f, setup, seed + 1, classifier=True, range_errors=True)
+    after = _distance(meas_test, test_f, setup_after, seed + 1, classifier=True, range_errors=True)
     sess = frame["session"].astype(str) if "session" in frame.columns else pd.Series(["s"] * len(frame))
     return {
         "overrides": overrides,

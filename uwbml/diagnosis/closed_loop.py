@@ -84,6 +84,7 @@ def run_closed_loop(
     root: str | None = None,
     write_config: str | Path | None = None,
     cir: bool | None = None,
+    simulator: bool = True,
 ) -> dict[str, Any]:
     """Import, diagnose, write the report and the updated model (and the CIR-level section).
 
@@ -101,6 +102,10 @@ def run_closed_loop(
         Also write the updated model there (e.g. ``configs/fitted/<name>.yaml``).
     cir : bool or None
         Run the CIR-level comparison; ``None``: when the dataset has CIRs.
+    simulator : bool
+        Also run the loop with the simulator as the starting model (``"simulator_loop"``:
+        measured minus the mean simulated range of each geometry, with the CIR-level
+        fitted setup when there is one), writing ``simulator_model.yaml``.
     """
     out = Path(out)
     t0 = time.time()
@@ -118,11 +123,39 @@ def run_closed_loop(
         from .cir_level import cir_level_report
 
         rep["cir_level"] = cir_level_report(df, quick=quick, rng=0)
+    sim_rep = None
+    if simulator:
+        sim_rep = _simulator_loop(ranges, rep.get("cir_level"), quick=quick)
+        rep["simulator_loop"] = _short(sim_rep)
     rep["runtime_s"] = round(time.time() - t0, 1)
     write_diagnosis_report(rep, out, df=ranges)
+    if sim_rep is not None:
+        sim_rep["_model"].write(out / "simulator_model.yaml", header=(
+            "# The simulator as the range model (predicted = mean simulated range of the geometry) plus the\n"
+            "# effects the closed loop added to it; see report.json 'simulator_loop'."))
     if write_config is not None:
         _write_fitted(rep, Path(write_config), dataset, quick)
     return rep
+
+
+def _simulator_loop(ranges, cir: dict | None, *, quick: bool) -> dict[str, Any]:
+    from .model import RangeModel
+
+    setup = None
+    if cir and cir.get("overrides") is not None:
+        setup = {"device": cir.get("device"), "condition_map": cir.get("condition_map"), "overrides": cir["overrides"]}
+    model = RangeModel(simulate={"setup": setup, "draws": 8 if quick else 32, "seed": 0})
+    rep = diagnose(ranges, model=model, max_steps=3 if quick else 6, n_permutations=10 if quick else 20, rng=0)
+    rep["setup"] = "CIR-level fitted setup" if setup else "simulator defaults"
+    return rep
+
+
+def _short(rep: dict[str, Any]) -> dict[str, Any]:
+    keys = ("effect", "covariates", "explained", "rmse_m", "mae_m", "p95_abs_m", "model_effect")
+    return {"setup": rep.get("setup"), "geometry_only": rep["geometry_only"], "baseline": rep["baseline"],
+            "steps": [{k: s[k] for k in keys} for s in rep["steps"]], "final": rep["final"],
+            "stop_reason": rep["stop_reason"], "remaining_structure": rep["remaining_structure"][:5],
+            "notes": rep.get("notes", [])}
 
 
 def _write_fitted(rep: dict[str, Any], path: Path, dataset: ClosedLoopDataset, quick: bool) -> None:
@@ -159,6 +192,10 @@ def summary(rep: dict[str, Any]) -> dict[str, Any]:
            "steps": [{"effect": s["effect"], "explained": s["explained"], "rmse_m": s["rmse_m"],
                       "mae_m": s["mae_m"], "p95_abs_m": s["p95_abs_m"]} for s in rep["steps"]],
            "runtime_s": rep.get("runtime_s")}
+    if "simulator_loop" in rep:
+        sl = rep["simulator_loop"]
+        out["simulator_loop"] = {"setup": sl["setup"], "baseline": sl["baseline"], "final": sl["final"],
+                                 "steps": [s["effect"] for s in sl["steps"]]}
     cir = rep.get("cir_level")
     if cir and "before" in cir:
         keys = ("distance", "condition_distance", "auc")
@@ -177,8 +214,10 @@ def closed_loop_main(argv, description: str, dataset: ClosedLoopDataset) -> int:
     ap.add_argument("--write-config", default=None, type=Path,
                     help=f"also write the fitted model here (e.g. configs/fitted/{dataset.name}.yaml)")
     ap.add_argument("--no-cir", action="store_true", help="skip the CIR-level comparison")
+    ap.add_argument("--no-simulator", action="store_true", help="skip the loop that starts from the simulator")
     args = ap.parse_args(argv)
     rep = run_closed_loop(dataset, args.out, quick=args.quick, root=args.data_root,
-                          write_config=args.write_config, cir=False if args.no_cir else None)
+                          write_config=args.write_config, cir=False if args.no_cir else None,
+                          simulator=not args.no_simulator)
     print(json.dumps({"report": str(args.out / "report.json"), **summary(rep)}, indent=2, default=float))
     return 0

@@ -31,7 +31,7 @@ from uwbml.io.derived import range_error_m
 from uwbml.rng import RNGLike, as_generator
 
 from .attribution import fit_best_effect
-from .model import RangeModel, effect_spec, model_covariates, predict_offsets
+from .model import RangeModel, effect_spec, model_covariates, predict_offsets, simulated_errors
 from .structure import candidate_covariates, cv_groups, rank_covariates
 
 __all__ = ["diagnose", "metrics", "model_effects", "TOP_COVARIATES", "REMAINING_TOP"]
@@ -299,7 +299,8 @@ def diagnose(
     folds = list(GroupKFold(n_splits=min(n_splits, n_groups)).split(y_geom, groups=codes))
 
     cov = model_covariates(work)
-    start_off, notes = predict_offsets(model, work, covariates=cov)
+    simulated = None if model.simulate is None else simulated_errors(model.simulate, work)
+    start_off, notes = predict_offsets(model, work, covariates=cov, simulated=simulated)
     y = y_geom - start_off  # measured - predicted by the starting model
     baseline = metrics(y)
     resid = y.copy()
@@ -340,7 +341,7 @@ def diagnose(
         spec = effect_spec(fit, work, label=_label(model, _spec_name(fit, work)))
         expected = resid - fit.predict(work)
         model = model.with_effect(spec)
-        off, step_notes = predict_offsets(model, work, covariates=cov)
+        off, step_notes = predict_offsets(model, work, covariates=cov, simulated=simulated)
         resid = y_geom - off  # the residual of the written config itself
         mismatch = float(np.max(np.abs(resid - expected))) if len(resid) else 0.0
         notes.extend(n for n in step_notes if n not in notes)

@@ -8,10 +8,21 @@ and every other key is kept when the updated config is written, so ``uwbml
 simulate`` runs it) or a bare mapping ``{effects: [...], device: ID}``.  The
 default model is geometry only (no effects: predicted = true distance).
 
-Only the range-domain effects are used for prediction; a config's channel (and
-CIR mode) is not simulated per measured row.  Effects with per-measurement
-randomness (``empirical_error``, ``timestamp_quantisation`` noise, ...) add one
-seeded draw, not their mean: keep them out of a model meant to predict ranges.
+By default only the range-domain effects predict; a config's channel (and CIR
+mode) is not simulated.  With a ``simulate:`` section the simulator itself is the
+model: each distinct measured geometry (anchor and tag positions, condition,
+device) is simulated ``draws`` times through the channel and the chip
+(:func:`uwbml.diagnosis.cir_level.simulate_matching`, with the CIR-level setup
+``setup`` -- a file written by the CIR-level fit or an inline ``{device,
+condition_map, overrides}``), and the mean simulated range error is added to
+the effects' offsets::
+
+    simulate: {setup: configs/fitted/kolakowski2018_channel.yaml, draws: 32, seed: 0}
+    effects: []
+
+Effects with per-measurement randomness (``empirical_error``,
+``timestamp_quantisation`` noise, ...) add one seeded draw, not their mean: keep
+them out of a model meant to predict ranges.
 
 :func:`effect_spec` turns a diagnosis step (:class:`~uwbml.diagnosis.attribution.EffectFit`)
 into the registered effect that reproduces it, so the loop's residual after each
@@ -65,9 +76,14 @@ class RangeModel:
     device: str | None = None
     base: dict[str, Any] = field(default_factory=dict)
     source: str | None = None
+    simulate: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         build_effects(list(self.effects))  # validate names and parameters now
+        if self.simulate is not None:
+            unknown = set(self.simulate) - {"setup", "draws", "seed"}
+            if unknown:
+                raise ConfigError(f"simulate: unknown key(s) {sorted(unknown)}; allowed: setup, draws, seed")
 
     @property
     def labels(self) -> list[str]:
@@ -75,13 +91,15 @@ class RangeModel:
 
     def with_effect(self, spec: Mapping[str, Any]) -> RangeModel:
         """A copy with ``spec`` appended."""
-        return RangeModel([*self.effects, dict(spec)], self.device, self.base, self.source)
+        return RangeModel([*self.effects, dict(spec)], self.device, self.base, self.source, self.simulate)
 
     def to_config(self) -> dict[str, Any]:
         """The config mapping to write (source keys kept, ``effects`` replaced)."""
         out = dict(self.base)
         if self.device is not None and "devices" not in out:
             out["device"] = self.device
+        if self.simulate is not None:
+            out["simulate"] = dict(self.simulate)
         out["effects"] = [dict(e) for e in self.effects]
         return out
 
@@ -120,9 +138,15 @@ def load_range_model(path: str | Path) -> RangeModel:
     device = raw.get("device")
     if device is None and isinstance(raw.get("devices"), list) and len(raw["devices"]) == 1:
         device = raw["devices"][0]
-    base = {k: v for k, v in raw.items() if k not in ("effects", "device")}
+    base = {k: v for k, v in raw.items() if k not in ("effects", "device", "simulate")}
+    sim = raw.get("simulate")
+    if sim is not None and not isinstance(sim, Mapping):
+        raise ConfigError(f"model config {path}: 'simulate' must be a mapping {{setup, draws, seed}}")
+    if sim is not None and isinstance(sim.get("setup"), str) and not Path(sim["setup"]).is_absolute():
+        cand = path.parent / sim["setup"]
+        sim = {**sim, "setup": str(cand if cand.exists() else Path(sim["setup"]))}
     try:
-        return RangeModel([dict(e) for e in effects], device, base, str(path))
+        return RangeModel([dict(e) for e in effects], device, base, str(path), None if sim is None else dict(sim))
     except ConfigError as exc:
         raise ConfigError(f"model config {path}: {exc}") from None
 
@@ -172,11 +196,14 @@ def _links(df: pd.DataFrame, cov: pd.DataFrame) -> LinkBatch:
 
 
 def predict_offsets(
-    model: RangeModel, df: pd.DataFrame, *, covariates: pd.DataFrame | None = None
+    model: RangeModel, df: pd.DataFrame, *, covariates: pd.DataFrame | None = None,
+    simulated: tuple[np.ndarray, list[str]] | None = None,
 ) -> tuple[np.ndarray, list[str]]:
     """Sum of the model's range offsets (m) for each row of a data-contract frame.
 
-    ``predicted_distance = true_distance + offsets``.  Rows are grouped by their
+    ``predicted_distance = true_distance + offsets``.  ``simulated``: the
+    :func:`simulated_errors` of a ``simulate:`` model computed before (reused, not
+    re-simulated).  Rows are grouped by their
     ``device`` value; an unregistered device uses ``model.device`` or
     :data:`FALLBACK_DEVICE` (reported in the returned notes).
 
@@ -188,8 +215,13 @@ def predict_offsets(
     from uwbml.devices import get_device
 
     n = len(df)
+    if model.simulate is None:
+        sim_off, notes = np.zeros(n), []
+    else:
+        sim_off, notes = simulated if simulated is not None else simulated_errors(model.simulate, df)
+        notes = list(notes)
     if not model.effects:
-        return np.zeros(n), []
+        return sim_off, notes
     cov = model_covariates(df) if covariates is None else covariates
     if len(cov) != n:
         raise ValueError(f"covariates have {len(cov)} rows, the frame {n}")
@@ -209,7 +241,68 @@ def predict_offsets(
         links = _links(sub, cov.iloc[rows].reset_index(drop=True))
         off, _ = apply_effects(effects, links, dev, rng=0)
         out[rows] = off
-    return out, notes
+    return out + sim_off, notes
+
+
+def cir_setup(spec: str | Path | Mapping[str, Any] | None):
+    """The :class:`~uwbml.diagnosis.cir_level.CirSetup` of a ``simulate.setup`` entry.
+
+    ``None``: the simulator's defaults; a path: a YAML written by the CIR-level fit
+    (``device``, ``condition_map``, ``overrides``); a mapping of the same keys.
+    """
+    from .cir_level import CirSetup
+
+    if spec is None:
+        return CirSetup(), None
+    raw = read_yaml_mapping(Path(spec), "CIR setup") if isinstance(spec, (str, Path)) else dict(spec)
+    unknown = set(raw) - {"device", "condition_map", "overrides"}
+    if unknown:
+        raise ConfigError(f"CIR setup {spec}: unknown key(s) {sorted(unknown)}; allowed: device, condition_map, overrides")
+    setup = CirSetup(condition_map=dict(raw.get("condition_map") or CirSetup().condition_map))
+    dev = raw.get("device")
+    return setup.with_overrides(dict(raw.get("overrides") or {}), dev), dev
+
+
+def simulated_errors(sim: Mapping[str, Any], df: pd.DataFrame) -> tuple[np.ndarray, list[str]]:
+    """Mean simulated range error (m) of each row's geometry (the ``simulate:`` model).
+
+    Rows sharing anchor and tag positions, condition and device share one
+    prediction: the mean over ``draws`` independent channel draws (default 32) of
+    ``simulated measured - true`` distance.  Rows whose geometry never produced a
+    link (lost at low SNR in every draw) or lacks positions get 0 and a note.
+    """
+    from .cir_level import simulate_matching
+
+    setup, _ = cir_setup(sim.get("setup"))
+    draws = int(sim.get("draws", 32))
+    if draws < 1:
+        raise ConfigError(f"simulate.draws must be >= 1, got {draws}")
+    n = len(df)
+    keys = [c for c in ("anchor_x_m", "anchor_y_m", "anchor_z_m", "tag_x_m", "tag_y_m", "tag_z_m", "condition", "device")
+            if c in df.columns]
+    need = {"anchor_x_m", "anchor_y_m", "tag_x_m", "tag_y_m"}
+    if not need <= set(keys):
+        raise ConfigError(f"a simulate: model needs anchor and tag positions; missing {sorted(need - set(keys))}")
+    key_frame = df[keys].reset_index(drop=True).astype({c: str for c in ("condition", "device") if c in keys})
+    has_pos = key_frame[sorted(need)].notna().all(axis=1).to_numpy()
+    codes, _ = pd.factorize(pd.MultiIndex.from_frame(key_frame.fillna(-1e9)))
+    first = pd.Series(np.arange(n)).groupby(codes).first().to_numpy()
+    geo = df.iloc[first].reset_index(drop=True)
+    rep = geo.loc[np.repeat(np.arange(len(geo)), draws)].reset_index(drop=True)
+    rep = rep[has_pos[first][np.repeat(np.arange(len(geo)), draws)]]
+    notes: list[str] = []
+    mean = np.full(len(geo), np.nan)
+    if len(rep):
+        simf = simulate_matching(rep.reset_index(drop=True), setup=setup, rng=int(sim.get("seed", 0)))
+        geo_of = np.repeat(np.arange(len(geo)), draws)[has_pos[first][np.repeat(np.arange(len(geo)), draws)]]
+        src = geo_of[simf["epoch"].to_numpy()]
+        err = simf["measured_distance_m"].to_numpy(float) - simf["true_distance_m"].to_numpy(float)
+        s = pd.Series(err).groupby(src).mean()
+        mean[s.index.to_numpy()] = s.to_numpy()
+    lost = ~np.isfinite(mean)
+    if lost.any():
+        notes.append(f"{int(lost.sum())} of {len(geo)} geometries gave no simulated link (or lack positions): predicted 0")
+    return np.nan_to_num(mean)[codes], notes
 
 
 # ---- diagnosis step -> registered effect ----------------------------------------------
