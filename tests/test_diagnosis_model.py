@@ -154,7 +154,7 @@ def test_range_model_rejects_bad_effects(tmp_path):
 
 def test_simulator_as_the_model_leaves_only_the_undeclared_effect():
     """Measured = one simulated draw per row (DW1000, LOS and concrete, 802.15.4a office) plus an
-    undeclared per-anchor offset.  With ``simulate:`` the model predicts each geometry's mean
+    undeclared per-anchor offset.  With ``simulate:`` the model predicts each geometry's median
     simulated error, so the concrete NLOS bias is predicted and the offset is what is left."""
     from uwbml.diagnosis.cir_level import simulate_matching
 

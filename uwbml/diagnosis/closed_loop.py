@@ -104,7 +104,7 @@ def run_closed_loop(
         Run the CIR-level comparison; ``None``: when the dataset has CIRs.
     simulator : bool
         Also run the loop with the simulator as the starting model (``"simulator_loop"``:
-        measured minus the mean simulated range of each geometry, with the CIR-level
+        measured minus the median simulated range of each geometry, with the CIR-level
         fitted setup when there is one), writing ``simulator_model.yaml``.
     """
     out = Path(out)
@@ -131,7 +131,7 @@ def run_closed_loop(
     write_diagnosis_report(rep, out, df=ranges)
     if sim_rep is not None:
         sim_rep["_model"].write(out / "simulator_model.yaml", header=(
-            "# The simulator as the range model (predicted = mean simulated range of the geometry) plus the\n"
+            "# The simulator as the range model (predicted = median simulated range of the geometry) plus the\n"
             "# effects the closed loop added to it; see report.json 'simulator_loop'."))
     if write_config is not None:
         _write_fitted(rep, Path(write_config), dataset, quick)

@@ -14,8 +14,8 @@ model: each distinct measured geometry (anchor and tag positions, condition,
 device) is simulated ``draws`` times through the channel and the chip
 (:func:`uwbml.diagnosis.cir_level.simulate_matching`, with the CIR-level setup
 ``setup`` -- a file written by the CIR-level fit or an inline ``{device,
-condition_map, overrides}``), and the mean simulated range error is added to
-the effects' offsets::
+condition_map, overrides}``), and the median simulated range error is added to
+the effects' offsets (``statistic``: ``median``, the default, or ``mean``)::
 
     simulate: {setup: configs/fitted/kolakowski2018_channel.yaml, draws: 32, seed: 0}
     effects: []
@@ -81,9 +81,11 @@ class RangeModel:
     def __post_init__(self) -> None:
         build_effects(list(self.effects))  # validate names and parameters now
         if self.simulate is not None:
-            unknown = set(self.simulate) - {"setup", "draws", "seed"}
+            unknown = set(self.simulate) - {"setup", "draws", "seed", "statistic"}
             if unknown:
-                raise ConfigError(f"simulate: unknown key(s) {sorted(unknown)}; allowed: setup, draws, seed")
+                raise ConfigError(f"simulate: unknown key(s) {sorted(unknown)}; allowed: setup, draws, seed, statistic")
+            if self.simulate.get("statistic", "median") not in ("median", "mean"):
+                raise ConfigError(f"simulate.statistic must be 'median' or 'mean', got {self.simulate['statistic']!r}")
 
     @property
     def labels(self) -> list[str]:
@@ -250,7 +252,7 @@ def cir_setup(spec: str | Path | Mapping[str, Any] | None):
     ``None``: the simulator's defaults; a path: a YAML written by the CIR-level fit
     (``device``, ``condition_map``, ``overrides``); a mapping of the same keys.
     """
-    from .cir_level import CirSetup
+    from .cir_setup import CirSetup
 
     if spec is None:
         return CirSetup(), None
@@ -264,14 +266,16 @@ def cir_setup(spec: str | Path | Mapping[str, Any] | None):
 
 
 def simulated_errors(sim: Mapping[str, Any], df: pd.DataFrame) -> tuple[np.ndarray, list[str]]:
-    """Mean simulated range error (m) of each row's geometry (the ``simulate:`` model).
+    """Simulated range error (m) of each row's geometry (the ``simulate:`` model).
 
     Rows sharing anchor and tag positions, condition and device share one
-    prediction: the mean over ``draws`` independent channel draws (default 32) of
-    ``simulated measured - true`` distance.  Rows whose geometry never produced a
+    prediction: the median (``statistic: median``, the default: robust to the rare
+    gross leading-edge errors that dominate a mean of a few dozen draws) or the mean
+    over ``draws`` independent channel draws (default 32) of ``simulated measured -
+    true`` distance.  Rows whose geometry never produced a
     link (lost at low SNR in every draw) or lacks positions get 0 and a note.
     """
-    from .cir_level import simulate_matching
+    from .cir_setup import simulate_matching
 
     setup, _ = cir_setup(sim.get("setup"))
     draws = int(sim.get("draws", 32))
@@ -297,7 +301,7 @@ def simulated_errors(sim: Mapping[str, Any], df: pd.DataFrame) -> tuple[np.ndarr
         geo_of = np.repeat(np.arange(len(geo)), draws)[has_pos[first][np.repeat(np.arange(len(geo)), draws)]]
         src = geo_of[simf["epoch"].to_numpy()]
         err = simf["measured_distance_m"].to_numpy(float) - simf["true_distance_m"].to_numpy(float)
-        s = pd.Series(err).groupby(src).mean()
+        s = pd.Series(err).groupby(src).agg(sim.get("statistic", "median"))
         mean[s.index.to_numpy()] = s.to_numpy()
     lost = ~np.isfinite(mean)
     if lost.any():

@@ -1,0 +1,211 @@
+"""CIR shape features compared between measured and simulated CIRs (issue 3, CIR level).
+
+:func:`cir_level_features` reduces every CIR of a data-contract frame -- measured
+or simulated, by the same code path -- to six scale-free shape features,
+:data:`CIR_LEVEL_FEATURES`: energy over the CIR's own noise floor, significant peak
+count, rise time, mean excess delay, RMS delay spread and first-path-to-peak delay.
+Used by :mod:`uwbml.diagnosis.cir_level`.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pandas as pd
+
+from .cir import significant_peaks
+
+__all__ = ["CIR_LEVEL_FEATURES", "cir_level_features", "check_cir_frame"]
+
+#: the CIR shape features compared between measurement and simulation
+CIR_LEVEL_FEATURES: tuple[str, ...] = (
+    "energy",
+    "peak_count",
+    "rise_time_ns",
+    "med_ns",
+    "rms_delay_spread_ns",
+    "fp_to_peak_ns",
+)
+
+_CIR_COLUMNS = ("cir_re", "cir_period_ns", "fp_index")
+
+
+# ---------------------------------------------------------------------------
+# features
+# ---------------------------------------------------------------------------
+def check_cir_frame(frame: pd.DataFrame) -> None:
+    if not isinstance(frame, pd.DataFrame):
+        raise TypeError(f"frame must be a pandas DataFrame of data-contract rows; got {type(frame).__name__}")
+    missing = [c for c in _CIR_COLUMNS if c not in frame.columns]
+    if missing:
+        raise ValueError(
+            f"frame has no CIRs: column(s) {missing} missing; CIR-level diagnosis needs the data-contract "
+            "columns cir_re (and cir_im for complex CIRs), cir_period_ns and fp_index (simulate with "
+            "store_cir=True or import a dataset that records CIRs)"
+        )
+    if len(frame) == 0:
+        raise ValueError("frame is empty: CIR-level diagnosis needs at least one row")
+    if frame["cir_re"].isna().any():
+        bad = int(np.flatnonzero(frame["cir_re"].isna().to_numpy())[0])
+        raise ValueError(f"frame column cir_re is null in row {bad} (0-based); drop rows without CIRs first")
+
+
+def _stack(values: np.ndarray) -> np.ndarray:
+    return np.stack([np.asarray(v, dtype=np.float32) for v in values]) if len(values) else np.empty((0, 0), np.float32)
+
+
+def _amplitude(frame: pd.DataFrame) -> np.ndarray:
+    """``|cir_re + j cir_im|`` as float64, shape (n, taps) (one tap count per call)."""
+    re = _stack(frame["cir_re"].to_numpy())
+    if "cir_im" in frame.columns and frame["cir_im"].notna().all():
+        im = _stack(frame["cir_im"].to_numpy())
+        return np.sqrt(re.astype(np.float64) ** 2 + im.astype(np.float64) ** 2)
+    return np.abs(re.astype(np.float64))
+
+
+def _group_features(amp, period_ns, fp, *, guard_ns, window_ns, moment_threshold_db, rel_height, min_separation_ns):
+    """Features of CIRs sharing one tap count and period (see :func:`cir_level_features`)."""
+    n, taps = amp.shape
+    k = np.arange(taps)[None, :]
+    fp = np.clip(fp, 0.0, taps - 1.0)
+    start = np.floor(fp).astype(np.int64)[:, None]
+    # noise floor: median power of the taps well before the first path; |h|^2 of complex
+    # Gaussian noise is exponential, whose median is sigma^2 ln 2 (robust to the odd
+    # wrapped-around late path at the start of a circular accumulator)
+    noise_end = start - int(np.ceil(guard_ns / period_ns))
+    noise_mask = k < noise_end
+    power = amp**2
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # rows without a noise window: NaN
+        sigma2 = np.nanmedian(np.where(noise_mask, power, np.nan), axis=1) / np.log(2.0)
+    sigma2 = np.where((noise_mask.sum(axis=1) >= 16) & (sigma2 > 0), sigma2, np.nan)
+    p = power / sigma2[:, None]  # power in units of the mean noise power per tap
+
+    stop = start + max(2, int(np.round(window_ns / period_ns)))
+    win = (k >= start) & (k < stop)
+    tau_ns = (k - fp[:, None]) * period_ns
+
+    out = {}
+    # energy: noise-subtracted signal energy in the window over the noise power per tap
+    excess = np.where(win, p - 1.0, 0.0).sum(axis=1)
+    out["energy"] = 10.0 * np.log10(np.maximum(excess, 1.0))
+
+    # peak count: P3 significant peaks of the windowed magnitude
+    amp_w = np.where(win, amp, 0.0)
+    out["peak_count"] = significant_peaks(
+        amp_w, period_ns, rel_height=rel_height, min_separation_ns=min_separation_ns
+    ).sum(axis=1).astype(float)
+
+    # strongest tap in the window and the first-path-to-peak delay
+    a_max = amp_w.max(axis=1)
+    k_max = np.argmax(amp_w, axis=1)
+    out["fp_to_peak_ns"] = (k_max - fp) * period_ns
+
+    # rise time: 10 % -> 90 % of the window maximum.  The 90 % point is the first window tap
+    # at or above 0.9 max; the 10 % point is the last crossing of 0.1 max before it, searched
+    # back to `guard_ns` before the first path (the chip's first path is a threshold
+    # crossing, which can sit after the 10 % level of a strong pulse)
+    rows = np.arange(n)
+    lo = start - int(np.ceil(guard_ns / period_ns))
+    hi_mask = win & (amp >= 0.9 * a_max[:, None])
+    k90 = np.argmax(hi_mask, axis=1)
+    below = (amp < 0.1 * a_max[:, None]) & (k >= lo) & (k < k90[:, None])
+    has_below = below.any(axis=1)
+    k10 = np.where(has_below, taps - 1 - np.argmax(below[:, ::-1], axis=1), np.maximum(lo[:, 0], 0))
+    a10, a10n = amp[rows, k10], amp[rows, np.minimum(k10 + 1, taps - 1)]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac10 = np.where(has_below & (a10n > a10), (0.1 * a_max - a10) / (a10n - a10), 0.0)
+        a90p, a90 = amp[rows, np.maximum(k90 - 1, 0)], amp[rows, k90]
+        frac90 = np.where((k90 > 0) & (a90 > a90p) & (a90p < 0.9 * a_max), (0.9 * a_max - a90p) / (a90 - a90p), 1.0)
+    t10 = k10 + np.clip(frac10, 0.0, 1.0)
+    t90 = k90 - 1 + np.clip(frac90, 0.0, 1.0)
+    out["rise_time_ns"] = np.maximum(t90 - t10, 0.0) * period_ns
+
+    # MED / RMS delay spread of the taps at least `moment_threshold_db` above the noise
+    # (noise subtracted), delays from the first path (P3 sec. 5.3 moments)
+    thr = 10.0 ** (moment_threshold_db / 10.0)
+    pw = np.where(win & (p >= thr), p - 1.0, 0.0)
+    e = pw.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        med = (pw * tau_ns).sum(axis=1) / e
+        rms = np.sqrt((pw * (tau_ns - med[:, None]) ** 2).sum(axis=1) / e)
+    out["med_ns"] = np.where(e > 0, med, np.nan)
+    out["rms_delay_spread_ns"] = np.where(e > 0, rms, np.nan)
+
+    bad = ~np.isfinite(sigma2) | (a_max <= 0)
+    for key in out:
+        out[key] = np.where(bad, np.nan, out[key])
+    return out
+
+
+def cir_level_features(
+    frame: pd.DataFrame,
+    *,
+    guard_ns: float = 20.0,
+    window_ns: float = 150.0,
+    moment_threshold_db: float = 10.0,
+    rel_height: float = 0.25,
+    min_separation_ns: float = 2.0,
+) -> pd.DataFrame:
+    """Six scale-free CIR shape features per data-contract row.
+
+    Measured CIRs (raw accumulator integers) and simulated ones (simulator
+    units) differ in amplitude scale, so every feature is either a delay or a
+    power relative to the CIR's own noise floor:
+
+    * noise floor ``sigma^2``: median of ``|h|^2`` over the taps more than
+      ``guard_ns`` before ``fp_index``, divided by ``ln 2`` (median of an
+      exponential variable); rows with fewer than 16 such taps get NaN;
+    * window: taps ``floor(fp_index)`` to ``floor(fp_index) + window_ns``;
+    * ``energy``: ``10 log10(sum(|h|^2 / sigma^2 - 1))`` over the window, dB
+      re the noise power of one tap (noise-subtracted, floored at 0 dB);
+    * ``peak_count``: significant peaks (P3 rule: local maxima above
+      ``rel_height`` of the window maximum, ``min_separation_ns`` apart) in the
+      window;
+    * ``rise_time_ns``: 10 % to 90 % rise of ``|h|`` towards the window
+      maximum: from the last up-crossing of 10 % (searched back to
+      ``guard_ns`` before the first path) to the first tap at 90 %, linearly
+      interpolated between taps;
+    * ``med_ns``, ``rms_delay_spread_ns``: mean excess delay and RMS delay
+      spread of the noise-subtracted power of the window taps at least
+      ``moment_threshold_db`` above the noise floor, delays from ``fp_index``;
+    * ``fp_to_peak_ns``: ``(argmax |h| in the window - fp_index) * period``.
+
+    Parameters
+    ----------
+    frame : DataFrame
+        Data-contract rows with ``cir_re`` (and ``cir_im``), ``cir_period_ns``
+        and ``fp_index``; several tap counts / periods are handled group-wise.
+    guard_ns, window_ns, moment_threshold_db, rel_height, min_separation_ns : float
+        See above.
+
+    Returns
+    -------
+    DataFrame of shape (n, 6 [+ 2])
+        :data:`CIR_LEVEL_FEATURES`, plus ``condition`` and ``session`` copied
+        from ``frame`` when present; same index as ``frame``.
+
+    Raises
+    ------
+    ValueError
+        The frame has no CIR columns or a null CIR.
+    """
+    check_cir_frame(frame)
+    taps = frame["cir_re"].map(len).to_numpy()
+    period = np.round(frame["cir_period_ns"].to_numpy(dtype=float), 6)
+    fp = frame["fp_index"].to_numpy(dtype=float)
+    res = {k: np.full(len(frame), np.nan) for k in CIR_LEVEL_FEATURES}
+    keys = pd.DataFrame({"t": taps, "p": period})
+    for (_, per), pos in keys.groupby(["t", "p"]).indices.items():  # a few groups, not rows
+        g = _group_features(
+            _amplitude(frame.iloc[pos]), float(per), fp[pos], guard_ns=guard_ns, window_ns=window_ns,
+            moment_threshold_db=moment_threshold_db, rel_height=rel_height, min_separation_ns=min_separation_ns,
+        )
+        for key, v in g.items():
+            res[key][pos] = v
+    out = pd.DataFrame(res, index=frame.index)
+    for col in ("condition", "session"):
+        if col in frame.columns:
+            out[col] = frame[col].to_numpy()
+    return out
