@@ -1,0 +1,116 @@
+"""P4 self-learning NLOS detection and mitigation, reproduced beside the paper (issue 4).
+
+For each measurement database -- ``synthetic_3db`` and ``synthetic_dw1000`` (P4's TABLE I
+campaign simulated through the chip) and ``kolakowski2018`` (real DW1000 CIR/range
+pairs: LOS vs NLOS + NDP) -- runs :func:`uwbml.evaluation.p4.run_p4`: KDE bandwidth on a
+labelled development scene, residual self-labelling (P4 TABLE II), the random forest
+trained on the self-labels only (P4 Fig. 7), and the localization methods on a held-out
+scene (P4 TABLE III) beside the position error bound.
+
+Writes ``OUT/report.json`` (per database: ``labelling``, ``rf``, ``localization``) and
+``OUT/report.md`` (the tables with P4's numbers in adjacent columns).
+
+Usage::
+
+    python experiments/p4_self_learning.py --out out/p4 [--quick] [--databases synthetic_3db,...]
+
+``--quick`` (the test suite): 1 m tag grid, 400 simulated measurements per condition, a
+smaller RF grid; under two minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from uwbml.evaluation.p4 import run_p4
+from uwbml.evaluation.p4_data import measured_database, synthetic_database
+from uwbml.evaluation.reference import P4_RF_ACCURACY_PCT
+
+DATABASES = ("synthetic_3db", "synthetic_dw1000", "kolakowski2018")
+
+
+def load_database(key: str, *, quick: bool, seed: int, root: str | None):
+    if key.startswith("synthetic_"):
+        return synthetic_database(key.split("_", 1)[1], n_per_condition=3000, quick=quick, seed=seed)
+    if key == "kolakowski2018":
+        from uwbml.io.importers import read_kolakowski2018
+        from uwbml.paths import data_root
+
+        base = data_root(root, required=False)
+        if base is None or not (base / "kolakowski2018").is_dir():
+            return None
+        return measured_database(read_kolakowski2018(base / "kolakowski2018").frame, name="kolakowski2018")
+    raise SystemExit(f"unknown database {key!r}; choose from {', '.join(DATABASES)}")
+
+
+def _f(v, nd=1):
+    return "-" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.{nd}f}"
+
+
+def markdown(rep: dict) -> str:
+    L = ["# P4 self-learning NLOS detection and mitigation: ours | P4", "",
+         f"Run {rep['runtime_s']} s{' (quick: coarse grid, small databases)' if rep['quick'] else ''}.  "
+         "Localization on a held-out scene (other half of the database, fresh NLOS draws); "
+         "the RF is trained on self-labels only.", ""]
+    for key, r in rep["databases"].items():
+        if "skipped" in r:
+            L += [f"## {key}", "", f"Skipped: {r['skipped']}", ""]
+            continue
+        db = r["database"]
+        L += [f"## {key}", "", f"Database: {db['n']} measurements (calibration offset {db['calibration_offset_m']:.3f} m; "
+              f"LOS std {r['los_std_m']:.3f} m); grid {r['grid_points']} locations; bandwidths "
+              + ", ".join(f"N={n}: {b['h']:.2f}" for n, b in r["bandwidths"].items()) + " m (P4: 0.04, N=9: 0.03).", "",
+              "### Residual-based labelling (P4 TABLE II)", "",
+              "| N | Q % | LOS % | (P4) | NLOS % | (P4) | balanced % | (P4) | classified % | (P4) |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+        for x in r["labelling"]:
+            L.append(f"| {x['N']} | {x['Q'] * 100:.0f} | {_f(x['acc_los'])} | {_f(x.get('p4_acc_los'))} | {_f(x['acc_nlos'])} | "
+                     f"{_f(x.get('p4_acc_nlos'))} | {_f(x['acc_balanced'])} | {_f(x.get('p4_acc_balanced'))} | "
+                     f"{_f(x['classified_pct'])} | {_f(x.get('p4_classified_pct'))} |")
+        L += ["", f"### Self-trained random forest (P4 Fig. 7: NLOS > {P4_RF_ACCURACY_PCT['nlos_min']:.0f} %, "
+              f"LOS > {P4_RF_ACCURACY_PCT['los_min']:.0f} % for every N)", "",
+              "| N | evaluated on | LOS % | NLOS % | balanced % | n |", "|---|---|---|---|---|---|"]
+        for x in r["rf"]:
+            L.append(f"| {x['N']} | {x['eval']} | {_f(x['acc_los'])} | {_f(x['acc_nlos'])} | {_f(x['acc_balanced'])} | {x['n']} |")
+        L += ["", "### Localization error (P4 TABLE III), m", "",
+              "| N | Q % | method | mean | (P4) | std | (P4) | P95 | PEB |", "|---|---|---|---|---|---|---|---|---|"]
+        for x in r["localization"]:
+            L.append(f"| {x['N']} | {x['Q'] * 100:.0f} | {x['method']} | {_f(x['mean_m'], 3)} | {_f(x.get('p4_mean_m'), 2)} | "
+                     f"{_f(x['std_m'], 3)} | {_f(x.get('p4_std_m'), 2)} | {_f(x['p95_m'], 3)} | {_f(x['peb_m'], 3)} |")
+        L.append("")
+    return "\n".join(L) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--databases", default=",".join(DATABASES))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--data-root", default=None)
+    args = ap.parse_args(argv)
+    t0 = time.time()
+    rep = {"quick": args.quick, "seed": args.seed, "databases": {}}
+    for key in [k.strip() for k in args.databases.split(",") if k.strip()]:
+        db = load_database(key, quick=args.quick, seed=args.seed, root=args.data_root)
+        if db is None:
+            rep["databases"][key] = {"skipped": f"{key} not under the data root"}
+            continue
+        rep["databases"][key] = run_p4(db, grid_spacing_m=1.0 if args.quick else 0.33, seed=args.seed, quick=args.quick)
+    rep["runtime_s"] = round(time.time() - t0, 1)
+    args.out.mkdir(parents=True, exist_ok=True)
+    # the issue's machine-readable keys at the top level of each database section
+    (args.out / "report.json").write_text(json.dumps({**rep, **rep["databases"]}, indent=2, default=float) + "\n")
+    (args.out / "report.md").write_text(markdown(rep))
+    print(json.dumps({"report": str(args.out / "report.json"), "runtime_s": rep["runtime_s"]}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

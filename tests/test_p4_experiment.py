@@ -1,0 +1,49 @@
+"""The P4 experiment script in quick mode (issue 4): machine-readable output and sanity of the numbers."""
+
+from __future__ import annotations
+
+import json
+import runpy
+import sys
+
+import pytest
+
+from uwbml.paths import repo_root
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("p4")
+    argv = sys.argv
+    sys.argv = ["p4_self_learning.py", "--out", str(out), "--quick", "--databases", "synthetic_3db,kolakowski2018"]
+    try:
+        with pytest.raises(SystemExit) as ex:
+            runpy.run_path(str(repo_root() / "experiments" / "p4_self_learning.py"), run_name="__main__")
+    finally:
+        sys.argv = argv
+    assert ex.value.code == 0
+    return json.loads((out / "report.json").read_text())
+
+
+def test_report_has_the_issue_keys(report):
+    sec = report["synthetic_3db"]
+    assert {(r["N"], r["Q"]) for r in sec["labelling"]} == {(n, q) for n in range(5, 10) for q in (0.0, 0.3, 0.5)}
+    assert all({"acc_los", "acc_nlos", "acc_balanced", "classified_pct"} <= set(r) for r in sec["labelling"])
+    assert {r["N"] for r in sec["rf"]} == set(range(5, 10))
+    methods = {r["method"] for r in sec["localization"]}
+    assert {"none", "los_only", "chen", "p4"} <= methods
+    assert all({"mean_m", "std_m", "p95_m", "peb_m"} <= set(r) for r in sec["localization"])
+
+
+def test_mitigation_helps_where_there_is_nlos(report):
+    """With Q = 30 % the oracle-labelled P4 correction must beat no mitigation for every N, and
+    no method may beat the position error bound by more than the bound's own spread allows
+    (mean error >= 0.5 x mean PEB: the PEB is a per-location lower bound on the RMS error)."""
+    for key in ("synthetic_3db",):
+        rows = report[key]["localization"]
+        for n in range(5, 10):
+            r = {x["method"]: x for x in rows if x["N"] == n and x["Q"] == 0.3}
+            assert r["p4_oracle"]["mean_m"] < r["none"]["mean_m"]
+            assert all(x["mean_m"] >= 0.5 * x["peb_m"] for x in r.values())
+    if "skipped" not in report["kolakowski2018"]:
+        assert report["kolakowski2018"]["labelling"]
