@@ -15,6 +15,16 @@ the 9 x 20 m area (fresh NLOS assignments and database draws each):
    groups on each side), where the localization methods are compared (P4 TABLE III
    layout) beside the position error bound of the LOS anchors.
 
+Beyond P4 (method names of ours): ``selftrain`` -- one self-training round in which the
+forest's confident predictions (probability >= 0.8 either way) on the ambiguous
+measurements join the self-labels (P4 sec. VI's future work); ``p4_selftrain`` -- P4
+Algorithm 1 driven by that forest; ``selftrain_rfreg`` -- a random-forest regressor of
+the NLOS range error, trained on self-supervised targets (the residual of each
+self-labelled NLOS anchor against the LOS-only position of its epoch), subtracts the
+predicted error from NLOS-classified ranges, which then enter one weighted
+localization with every anchor.  ``*_oracle`` rows use the true conditions (an upper
+reference, not a method).
+
 Everything stochastic is seeded from ``seed``; the tables carry P4's numbers in
 adjacent fields.
 """
@@ -56,6 +66,61 @@ def train_classifier(x: np.ndarray, y: np.ndarray, *, seed: int = 0, quick: bool
     return search.best_estimator_, {"best_params": search.best_params_, "cv_balanced_accuracy": float(search.best_score_)}
 
 
+#: pseudo-label confidence of the self-training round (ours, P4 sec. VI "future work")
+SELF_TRAIN_CONFIDENCE = 0.8
+
+
+def self_train(clf, x_lab: np.ndarray, y_lab: np.ndarray, x_amb: np.ndarray, *, seed: int = 0,
+               confidence: float = SELF_TRAIN_CONFIDENCE):
+    """One self-training round: the classifier's confident predictions on the ambiguous
+    measurements join the self-labelled set and the forest is refitted with the same
+    hyper-parameters.  Returns ``(classifier, info)``."""
+    from sklearn.base import clone
+
+    if len(x_amb) == 0:
+        return clf, {"added": 0}
+    proba = clf.predict_proba(x_amb)[:, list(clf.classes_).index(True)]
+    sure = (proba >= confidence) | (proba <= 1.0 - confidence)
+    x = np.concatenate([x_lab, x_amb[sure]])
+    y = np.concatenate([y_lab, proba[sure] >= 0.5])
+    new = clone(clf).set_params(random_state=seed).fit(x, y)
+    return new, {"added": int(sure.sum()), "of": int(len(x_amb)), "added_nlos_share": float(np.mean(proba[sure] >= 0.5)) if sure.any() else None}
+
+
+def nlos_error_targets(anchors: np.ndarray, ranges: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Self-supervised NLOS range-error targets (ours): in epochs whose self-labels leave at
+    least D+1 LOS anchors, the residual ``d_i - ||a_i - x_LOS||`` of every anchor labelled
+    NLOS against the LOS-only position.  Returns ``(mask (E, N), target_m (E, N))``."""
+    from ..localization import localize
+
+    d = anchors.shape[1]
+    los = labels == 0
+    nl = labels == 1
+    sol = localize(anchors, ranges, mask=los)
+    ok = (sol.status == "ok") & (los.sum(axis=1) >= d + 1)
+    dist = np.linalg.norm(anchors[None, :, :] - sol.position[:, None, :], axis=2)
+    target = ranges - dist
+    return nl & ok[:, None] & np.isfinite(target), target
+
+
+def rf_regressor(x: np.ndarray, y: np.ndarray, *, seed: int = 0, quick: bool = False):
+    """Random-forest regressor of the NLOS range error from the CIR features (ours)."""
+    from sklearn.ensemble import RandomForestRegressor
+
+    return RandomForestRegressor(n_estimators=60 if quick else 100, min_samples_leaf=5, random_state=seed, n_jobs=1).fit(x, y)
+
+
+def corrected_localization(anchors, ranges, nlos, error_pred, *, nlos_std_m: float, los_std_m: float):
+    """Ours: subtract the regressor's NLOS error from the NLOS-classified ranges and locate
+    with every anchor, NLOS ranges weighted by the regressor's residual spread."""
+    from ..localization import localize
+
+    corrected = np.where(nlos, ranges - error_pred, ranges)
+    std = np.where(nlos, nlos_std_m, los_std_m)
+    sol = localize(anchors, corrected, range_std_m=std)
+    return sol.position, sol.status
+
+
 def _acc(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
     pred, truth = np.asarray(pred, bool), np.asarray(truth, bool)
     los = float(np.mean(~pred[~truth])) * 100 if (~truth).any() else float("nan")
@@ -77,7 +142,7 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
     -------
     dict
         ``labelling`` [{N, Q, acc_los, acc_nlos, acc_balanced, classified_pct, h, p4_*}],
-        ``rf`` [{N, acc_los, acc_nlos, acc_balanced, eval, ...}],
+        ``rf`` [{N, model (p4 | selftrain), eval (ambiguous | heldout_scene), acc_los, acc_nlos, acc_balanced}],
         ``localization`` [{N, Q, method, mean_m, std_m, p95_m, peb_m, p4_mean_m, p4_std_m}],
         ``database`` (summary), ``bandwidths``, ``runtime_s``.
     """
@@ -100,7 +165,7 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
         h = choice.h
         bandwidths[n] = {"h": h, "score": choice.score}
         # 2. training scene: labels (TABLE II) and the self-labelled training set
-        xs, ys, amb_x, amb_t = [], [], [], []
+        xs, ys, amb_x, amb_t, reg_x, reg_y = [], [], [], [], [], []
         for q in qs:
             s = sample_links(db_train, anchors, grid, q, gen)
             an = subset_residuals(anchors, s["ranges_m"])
@@ -113,6 +178,9 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
             if q == 0.0:
                 continue
             feats = db_train.features[s["db_index"]]
+            tmask, target = nlos_error_targets(anchors, s["ranges_m"], labels)
+            reg_x.append(feats[tmask])
+            reg_y.append(target[tmask])
             done = labels != LABEL_AMBIGUOUS
             xs.append(feats[done])
             ys.append(labels[done] == LABEL_NLOS)
@@ -124,14 +192,26 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
         clf, info = train_classifier(x, y, seed=seed + n, quick=quick)
         rf_info[n] = {**info, "n_train": int(y.size), "nlos_share": float(y.mean())}
         ax, at = np.concatenate(amb_x), np.concatenate(amb_t)
-        rf_rows.append({"N": n, "eval": "ambiguous", **_acc(clf.predict(ax), at)})
+        rf_rows.append({"N": n, "eval": "ambiguous", "model": "p4", **_acc(clf.predict(ax), at)})
+        clf2, st_info = self_train(clf, x, y, ax, seed=seed + 100 + n)
+        rf_info[n]["self_training"] = st_info
+        rf_rows.append({"N": n, "eval": "ambiguous", "model": "selftrain", **_acc(clf2.predict(ax), at)})
+        rx, ry = np.concatenate(reg_x), np.concatenate(reg_y)
+        reg = rf_regressor(rx, ry, seed=seed + 200 + n, quick=quick) if len(ry) >= 20 else None
+        nlos_std = float(np.std(ry - reg.predict(rx))) if reg is not None else 1.0
+        rf_info[n]["regressor"] = {"n_train": int(len(ry)), "target_mean_m": float(ry.mean()) if len(ry) else None,
+                                   "in_sample_std_m": nlos_std}
         # 3. held-out scene (other database half): classifier accuracy and localization
-        held_truth, held_pred = [], []
+        held_truth, held_pred, held_pred2 = [], [], []
         for q in qs:
             s = sample_links(db_test, anchors, grid, q, gen)
-            pred = clf.predict(db_test.features[s["db_index"]].reshape(-1, x.shape[1])).reshape(s["nlos"].shape).astype(bool)
+            fx = db_test.features[s["db_index"]].reshape(-1, x.shape[1])
+            pred = clf.predict(fx).reshape(s["nlos"].shape).astype(bool)
+            pred2 = clf2.predict(fx).reshape(s["nlos"].shape).astype(bool)
+            err_pred = reg.predict(fx).reshape(s["nlos"].shape) if reg is not None else np.zeros(s["nlos"].shape)
             held_truth.append(s["nlos"].ravel())
             held_pred.append(pred.ravel())
+            held_pred2.append(pred2.ravel())
             an = subset_residuals(anchors, s["ranges_m"])
             peb = position_error_bound(anchors, grid, sigma, mask=~s["nlos"])
             tags = grid
@@ -142,6 +222,9 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
                 "chen": chen_weighted(anchors, s["ranges_m"], analysis=an)[0],
                 "p4": p4_mitigation(anchors, s["ranges_m"], pred, analysis=an)[0],
                 "p4_oracle": p4_mitigation(anchors, s["ranges_m"], s["nlos"], analysis=an)[0],
+                "p4_selftrain": p4_mitigation(anchors, s["ranges_m"], pred2, analysis=an)[0],
+                "selftrain_rfreg": corrected_localization(anchors, s["ranges_m"], pred2, err_pred,
+                                                          nlos_std_m=max(nlos_std, sigma), los_std_m=sigma)[0],
             }
             ref = P4_TABLE_III.get((n, int(round(q * 100))), {})
             for name, pos in methods.items():
@@ -150,7 +233,9 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
                 if name in ref:
                     row["p4_mean_m"], row["p4_std_m"] = ref[name]
                 loc_rows.append(row)
-        rf_rows.append({"N": n, "eval": "heldout_scene", **_acc(np.concatenate(held_pred), np.concatenate(held_truth))})
+        truth_all = np.concatenate(held_truth)
+        rf_rows.append({"N": n, "eval": "heldout_scene", "model": "p4", **_acc(np.concatenate(held_pred), truth_all)})
+        rf_rows.append({"N": n, "eval": "heldout_scene", "model": "selftrain", **_acc(np.concatenate(held_pred2), truth_all)})
     return {
         "database": {**db.summary(), "train_half": int(len(db_train)), "test_half": int(len(db_test))},
         "grid_points": int(len(grid)),
