@@ -26,11 +26,8 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
-from uwbml.evaluation.p4 import run_p4
+from uwbml.evaluation.p4 import p4_markdown, run_p4
 from uwbml.evaluation.p4_data import measured_database, synthetic_database
-from uwbml.evaluation.reference import P4_RF_ACCURACY_PCT
 
 DATABASES = ("synthetic_3db", "synthetic_dw1000", "kolakowski2018")
 
@@ -49,41 +46,13 @@ def load_database(key: str, *, quick: bool, seed: int, root: str | None):
     raise SystemExit(f"unknown database {key!r}; choose from {', '.join(DATABASES)}")
 
 
-def _f(v, nd=1):
-    return "-" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.{nd}f}"
-
-
 def markdown(rep: dict) -> str:
     L = ["# P4 self-learning NLOS detection and mitigation: ours | P4", "",
          f"Run {rep['runtime_s']} s{' (quick: coarse grid, small databases)' if rep['quick'] else ''}.  "
          "Localization on a held-out scene (other half of the database, fresh NLOS draws); "
          "the RF is trained on self-labels only.", ""]
     for key, r in rep["databases"].items():
-        if "skipped" in r:
-            L += [f"## {key}", "", f"Skipped: {r['skipped']}", ""]
-            continue
-        db = r["database"]
-        L += [f"## {key}", "", f"Database: {db['n']} measurements (calibration offset {db['calibration_offset_m']:.3f} m; "
-              f"LOS std {r['los_std_m']:.3f} m); grid {r['grid_points']} locations; bandwidths "
-              + ", ".join(f"N={n}: {b['h']:.2f}" for n, b in r["bandwidths"].items()) + " m (P4: 0.04, N=9: 0.03).", "",
-              "### Residual-based labelling (P4 TABLE II)", "",
-              "| N | Q % | LOS % | (P4) | NLOS % | (P4) | balanced % | (P4) | classified % | (P4) |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
-        for x in r["labelling"]:
-            L.append(f"| {x['N']} | {x['Q'] * 100:.0f} | {_f(x['acc_los'])} | {_f(x.get('p4_acc_los'))} | {_f(x['acc_nlos'])} | "
-                     f"{_f(x.get('p4_acc_nlos'))} | {_f(x['acc_balanced'])} | {_f(x.get('p4_acc_balanced'))} | "
-                     f"{_f(x['classified_pct'])} | {_f(x.get('p4_classified_pct'))} |")
-        L += ["", f"### Self-trained random forest (P4 Fig. 7: NLOS > {P4_RF_ACCURACY_PCT['nlos_min']:.0f} %, "
-              f"LOS > {P4_RF_ACCURACY_PCT['los_min']:.0f} % for every N)", "",
-              "| N | evaluated on | LOS % | NLOS % | balanced % | n |", "|---|---|---|---|---|---|"]
-        for x in r["rf"]:
-            L.append(f"| {x['N']} | {x['eval']} | {_f(x['acc_los'])} | {_f(x['acc_nlos'])} | {_f(x['acc_balanced'])} | {x['n']} |")
-        L += ["", "### Localization error (P4 TABLE III), m", "",
-              "| N | Q % | method | mean | (P4) | std | (P4) | P95 | PEB |", "|---|---|---|---|---|---|---|---|---|"]
-        for x in r["localization"]:
-            L.append(f"| {x['N']} | {x['Q'] * 100:.0f} | {x['method']} | {_f(x['mean_m'], 3)} | {_f(x.get('p4_mean_m'), 2)} | "
-                     f"{_f(x['std_m'], 3)} | {_f(x.get('p4_std_m'), 2)} | {_f(x['p95_m'], 3)} | {_f(x['peb_m'], 3)} |")
-        L.append("")
+        L.append(p4_markdown(key, r))
     return "\n".join(L) + "\n"
 
 

@@ -140,6 +140,11 @@ def test_demo_quick_writes_the_machine_readable_outputs(tmp_path):
     figs = sorted(p.name for p in (tmp_path / "demo" / "figures").glob("*.png"))
     assert figs == ["error_distributions.png", "error_vs_distance.png", "example_cirs.png"]
     assert list((tmp_path / "demo" / "data").glob("*/manifest.json"))
+    # the P4 pipeline section (issue 4): self-labels, forest, mitigation on a held-out scene
+    p4 = rep["p4"]
+    assert {r["N"] for r in p4["rf"]} == set(range(5, 10))
+    assert {"none", "p4", "chen", "los_only"} <= {r["method"] for r in p4["localization"]}
+    assert "Self-learning NLOS detection" in (tmp_path / "demo" / "report.md").read_text()
     from uwbml.paths import data_root
 
     root = data_root(required=False)

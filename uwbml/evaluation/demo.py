@@ -146,11 +146,23 @@ def run_demo(out_dir: str | Path = "out/demo", *, quick: bool = False, seed: int
     from .plots import demo_figures
 
     report["figures"] = demo_figures(frames, cals, mixed, out / "figures")
+    report["p4"] = p4_section(quick=quick, seed=seed, progress=progress)
     report["closed_loop"] = closed_loop_section(out / "closed_loop_hanyang")
     report["runtime_s"] = round(time.time() - t0, 1)
     (out / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
     (out / "report.md").write_text(_markdown(report))
     return report
+
+
+def p4_section(*, quick: bool, seed: int = 0, progress: bool = True) -> dict:
+    """P4's self-learning pipeline on the simulated 3db database (issue 4): simulate the
+    TABLE I campaign, self-label by residuals, train the forest on the self-labels,
+    mitigate, evaluate on a held-out scene.  Quick: 1 m grid, 400 links per condition."""
+    from .p4 import run_p4
+    from .p4_data import synthetic_database
+
+    db = synthetic_database("3db", quick=True, seed=seed)
+    return run_p4(db, grid_spacing_m=1.0 if quick else 0.5, seed=seed, quick=True, progress=progress)
 
 
 def closed_loop_section(out: Path) -> dict:
@@ -273,6 +285,13 @@ def _markdown(rep: dict) -> str:
     L += ["## Energy per SS-TWR exchange (tag, TX + RX), uJ", "",
           ", ".join(f"{d}: {v:.1f}" if v is not None else f"{d}: unknown (no published power)" for d, v in g["energy_per_ss_twr_uj"].items())
           + f" (thesis: DW1000 {ref['thesis_energy_uj']['dw1000']:.0f}, 3db {ref['thesis_energy_uj']['3db']:.0f})", ""]
+    if rep.get("p4"):
+        from .p4 import p4_markdown
+
+        L += ["## Self-learning NLOS detection and mitigation (P4), simulated 3db database", "",
+              "Residual self-labels -> random forest on CIR features -> P4 Algorithm 1 on a held-out scene; "
+              "P4's published numbers beside ours.  Full experiment: `python experiments/p4_self_learning.py`.", "",
+              p4_markdown("synthetic_3db", rep["p4"]).replace("## synthetic_3db", "").strip(), ""]
     L += _closed_loop_markdown(rep.get("closed_loop") or {})
     L += ["## Figures", ""] + [f"![{Path(f).stem}](figures/{Path(f).name})" for f in rep.get("figures", [])]
     return "\n".join(L) + "\n"

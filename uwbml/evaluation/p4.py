@@ -43,7 +43,7 @@ from ..rng import as_generator
 from .p4_data import MeasurementDatabase, p4_anchors, p4_grid, sample_links
 from .reference import P4_TABLE_II, P4_TABLE_III
 
-__all__ = ["run_p4", "train_classifier", "QS", "NS"]
+__all__ = ["run_p4", "p4_markdown", "train_classifier", "QS", "NS"]
 
 NS = (5, 6, 7, 8, 9)
 QS = (0.0, 0.3, 0.5)
@@ -247,3 +247,40 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
         "localization": loc_rows,
         "runtime_s": round(time.time() - t0, 1),
     }
+
+
+def _f(v, nd=1):
+    return "-" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.{nd}f}"
+
+
+def p4_markdown(key: str, r: dict) -> str:
+    """Markdown tables of one database's :func:`run_p4` section, P4's numbers beside ours."""
+    from .reference import P4_RF_ACCURACY_PCT
+
+    L: list[str] = []
+    if "skipped" in r:
+        L += [f"## {key}", "", f"Skipped: {r['skipped']}", ""]
+        return "\n".join(L)
+    db = r["database"]
+    L += [f"## {key}", "", f"Database: {db['n']} measurements (calibration offset {db['calibration_offset_m']:.3f} m; "
+          f"LOS std {r['los_std_m']:.3f} m); grid {r['grid_points']} locations; bandwidths "
+          + ", ".join(f"N={n}: {b['h']:.2f}" for n, b in r["bandwidths"].items()) + " m (P4: 0.04, N=9: 0.03).", "",
+          "### Residual-based labelling (P4 TABLE II)", "",
+          "| N | Q % | LOS % | (P4) | NLOS % | (P4) | balanced % | (P4) | classified % | (P4) |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
+    for x in r["labelling"]:
+        L.append(f"| {x['N']} | {x['Q'] * 100:.0f} | {_f(x['acc_los'])} | {_f(x.get('p4_acc_los'))} | {_f(x['acc_nlos'])} | "
+                 f"{_f(x.get('p4_acc_nlos'))} | {_f(x['acc_balanced'])} | {_f(x.get('p4_acc_balanced'))} | "
+                 f"{_f(x['classified_pct'])} | {_f(x.get('p4_classified_pct'))} |")
+    L += ["", f"### Self-trained random forest (P4 Fig. 7: NLOS > {P4_RF_ACCURACY_PCT['nlos_min']:.0f} %, "
+          f"LOS > {P4_RF_ACCURACY_PCT['los_min']:.0f} % for every N)", "",
+          "| N | model | evaluated on | LOS % | NLOS % | balanced % | n |", "|---|---|---|---|---|---|---|"]
+    for x in r["rf"]:
+        L.append(f"| {x['N']} | {x.get('model', 'p4')} | {x['eval']} | {_f(x['acc_los'])} | {_f(x['acc_nlos'])} | {_f(x['acc_balanced'])} | {x['n']} |")
+    L += ["", "### Localization error (P4 TABLE III), m", "",
+          "| N | Q % | method | mean | (P4) | std | (P4) | P95 | PEB |", "|---|---|---|---|---|---|---|---|---|"]
+    for x in r["localization"]:
+        L.append(f"| {x['N']} | {x['Q'] * 100:.0f} | {x['method']} | {_f(x['mean_m'], 3)} | {_f(x.get('p4_mean_m'), 2)} | "
+                 f"{_f(x['std_m'], 3)} | {_f(x.get('p4_std_m'), 2)} | {_f(x['p95_m'], 3)} | {_f(x['peb_m'], 3)} |")
+    L.append("")
+    return "\n".join(L)
