@@ -7,6 +7,10 @@ labelled development scene, residual self-labelling (P4 TABLE II), the random fo
 trained on the self-labels only (P4 Fig. 7), and the localization methods on a held-out
 scene (P4 TABLE III) beside the position error bound.
 
+Also compares our localization on the Hanyang 2025 dynamic runs with the dataset authors' LS
+and ESKF outputs (``hanyang2025``: [{run, method, rmse_m, ...}],
+:func:`uwbml.evaluation.hanyang_dynamic.hanyang_dynamic_comparison`).
+
 Writes ``OUT/report.json`` (per database: ``labelling``, ``rf``, ``localization``) and
 ``OUT/report.md`` (the tables with P4's numbers in adjacent columns).
 
@@ -53,6 +57,19 @@ def markdown(rep: dict) -> str:
          "the RF is trained on self-labels only.", ""]
     for key, r in rep["databases"].items():
         L.append(p4_markdown(key, r))
+    rows = rep.get("hanyang2025")
+    if rows:
+        L += ["## Hanyang 2025 dynamic runs (4 real anchors, RTK truth) vs the authors' LS / ESKF", "",
+              "3-D RMSE (`rmse_m`) and horizontal RMSE (`rmse_h_m`); `*_2d` methods solve in the horizontal plane "
+              "for a 1.0 m tag height.  PEB: Cramer-Rao bound at the true positions.", "",
+              "| run | method | RMSE (m) | horizontal RMSE (m) | mean (m) | P95 (m) | epochs | PEB (m) |",
+              "|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            L.append(f"| {r['run']} | {r['method']} | {r['rmse_m']:.3f} | {r.get('rmse_h_m', float('nan')):.3f} | "
+                     f"{r.get('mean_m', float('nan')):.3f} | {r.get('p95_m', float('nan')):.3f} | {r.get('n_epochs', '')} | "
+                     f"{r.get('peb_m') if r.get('peb_m') is None else round(r['peb_m'], 3)} |")
+    elif "hanyang2025" in rep:
+        L += ["## Hanyang 2025 dynamic runs", "", "Skipped: the data are not under the data root.", ""]
     return "\n".join(L) + "\n"
 
 
@@ -63,6 +80,7 @@ def main(argv=None) -> int:
     ap.add_argument("--databases", default=",".join(DATABASES))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--data-root", default=None)
+    ap.add_argument("--no-hanyang", action="store_true", help="skip the Hanyang 2025 dynamic comparison")
     args = ap.parse_args(argv)
     t0 = time.time()
     rep = {"quick": args.quick, "seed": args.seed, "databases": {}}
@@ -72,6 +90,10 @@ def main(argv=None) -> int:
             rep["databases"][key] = {"skipped": f"{key} not under the data root"}
             continue
         rep["databases"][key] = run_p4(db, grid_spacing_m=1.0 if args.quick else 0.33, seed=args.seed, quick=args.quick)
+    if not args.no_hanyang:
+        from uwbml.evaluation.hanyang_dynamic import hanyang_dynamic_comparison
+
+        rep["hanyang2025"] = hanyang_dynamic_comparison(args.data_root, quick=args.quick)
     rep["runtime_s"] = round(time.time() - t0, 1)
     args.out.mkdir(parents=True, exist_ok=True)
     # the issue's machine-readable keys at the top level of each database section

@@ -91,6 +91,26 @@ def _cmd_diagnose(args) -> int:
     return 0
 
 
+def _cmd_label(args) -> int:
+    from .io import ShardWriter, read_dataset, read_parquet
+    from .labeling import label_dataset
+
+    src = Path(args.data)
+    if not src.exists():
+        raise ConfigError(f"label: no such file or directory: {src}")
+    df = read_dataset(src) if src.is_dir() else read_parquet(src)
+    try:
+        out, summary = label_dataset(df, h=args.h, dims=args.dims)
+    except ValueError as exc:
+        raise UwbmlError(f"{src}: {exc}") from None
+    meta = {"command": "label", "source": str(src), "h": summary["h"], "dims": summary["dims"],
+            "min_anchors": summary["min_anchors"], "epoch_columns": summary["epoch_columns"]}
+    writer = ShardWriter(args.out, dataset_name="labels", meta=meta, n_shards=1)
+    writer.write_shard(0, out)
+    print(json.dumps({"out": str(args.out), **summary}, indent=2))
+    return 0
+
+
 def _cmd_devices(args) -> int:
     from .devices import get_device, list_devices
 
@@ -143,6 +163,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip the CIR-level comparison (run when the data has cir_re: measured vs simulated CIRs)")
     g.add_argument("--quick-cir", action="store_true", help="CIR level on a subsample with a shorter fit")
     g.set_defaults(func=_cmd_diagnose)
+
+    lb = sub.add_parser("label", help="residual-based LOS/NLOS self-labelling (P4): adds label_nlos, label_source")
+    lb.add_argument("data", help="contract parquet file or shard directory (epochs of >= D + 2 anchors)")
+    lb.add_argument("--out", required=True, help="output shard directory (part-00000.parquet + manifest.json)")
+    lb.add_argument("--h", type=float, default=0.04,
+                   help="KDE bandwidth in metres (default 0.04, P4's value for 5-8 anchors; re-choose it with "
+                        "uwbml.labeling.choose_bandwidth on a labelled development scene for another setup)")
+    lb.add_argument("--dims", type=int, choices=(2, 3), default=None,
+                   help="localise in 2-D or 3-D (default: 2-D when anchor heights are missing or all equal)")
+    lb.set_defaults(func=_cmd_label)
 
     v = sub.add_parser("devices", help="list the device profiles")
     v.set_defaults(func=_cmd_devices)
