@@ -10,11 +10,11 @@ imported.
 
 ``p4_experiment``: the localisation work of P4's synthetic experiment for one
 device (sec. IV): a 9 x 20 m area, N in {5, 6, 7, 8, 9} anchors on its perimeter
-(odd N: one more in the centre), a tag grid 20 cm apart strictly inside the
-area (``np.mgrid``; 44 x 99 = 4356 points, more than P4's "~1700", so the time
-is an upper bound), LOS ranges with 10 cm Gaussian noise plus a 1 m bias on
-``floor(0.3 N)`` random anchors per location, and every anchor subset of size
->= 3 (2-D) solved by :func:`uwbml.localization.subset_residuals` (eqs. 6-8).
+(odd N: one more in the centre; :func:`uwbml.evaluation.p4_data.p4_anchors`), the
+P4 tag grid (:func:`~uwbml.evaluation.p4_data.p4_grid`, 0.33 m: 1620 locations, P4's
+"about 1700"), Q in {0, 0.3, 0.5}: ranges with 10 cm Gaussian noise plus a 1 m bias on
+``floor(Q N)`` random anchors per location, and every anchor subset of size >= 3
+(2-D) solved by :func:`uwbml.localization.subset_residuals` (eqs. 6-8).
 
 ``scaling``: per-epoch latency, for N = 4 .. ``--max-n`` anchors on a circle, of
 (a) the all-subset residual enumeration (2^N - 1 - N - C(N, 2) solves) and
@@ -92,25 +92,28 @@ def _peak_rss_mb() -> float:
     return peak / 2**20 if sys.platform == "darwin" else peak / 1024
 
 
-def p4_experiment(rng) -> dict:
-    tags = p4_grid()
-    out = {"n_locations": int(tags.shape[0]), "per_n": {}}
+def p4_experiment(rng, grid_step_m: float = 0.33) -> dict:
+    """The issue's workload: 5 N x 3 Q x the P4 grid (``grid_step_m``: 0.33 m = 1620 locations,
+    P4's "about 1700"), all subsets of size >= 3, one call per (N, Q)."""
+    from uwbml.evaluation.p4_data import p4_anchors
+    from uwbml.evaluation.p4_data import p4_grid as p4_tag_grid
+
+    tags = p4_tag_grid(grid_step_m)
+    out = {"n_locations": int(tags.shape[0]), "grid_step_m": grid_step_m, "qs": [0.0, 0.3, 0.5], "per_n": {}}
     total = 0.0
     for n in range(5, 10):
-        anchors = p4_anchor_layout(n)
-        d = _ranges(anchors, tags, rng)
-        t0 = time.perf_counter()
-        res = subset_residuals(anchors, d)
-        dt = time.perf_counter() - t0
-        total += dt
-        status, count = np.unique(res.status, return_counts=True)
-        out["per_n"][str(n)] = {
-            "subsets": int(res.subsets.shape[0]),
-            "solves": int(res.status.size),
-            "seconds": round(dt, 3),
-            "status": {str(s): int(c) for s, c in zip(status, count, strict=True)},
-        }
-        print(f"p4 N={n}: {res.subsets.shape[0]} subsets, {dt:.2f} s", file=sys.stderr)
+        anchors = p4_anchors(n)
+        secs, solves, subsets = 0.0, 0, 0
+        for q in (0.0, 0.3, 0.5):
+            d = _ranges(anchors, tags, rng, nlos_fraction=q)
+            t0 = time.perf_counter()
+            res = subset_residuals(anchors, d)
+            secs += time.perf_counter() - t0
+            solves += int(res.status.size)
+            subsets = int(res.subsets.shape[0])
+        total += secs
+        out["per_n"][str(n)] = {"subsets": subsets, "solves": solves, "seconds": round(secs, 3)}
+        print(f"p4 N={n}: {subsets} subsets x 3 Q, {secs:.2f} s", file=sys.stderr)
     out["total_seconds"] = round(total, 3)
     return out
 

@@ -22,7 +22,10 @@ Algorithm 1 driven by that forest; ``selftrain_rfreg`` -- a random-forest regres
 the NLOS range error, trained on self-supervised targets (the residual of each
 self-labelled NLOS anchor against the LOS-only position of its epoch), subtracts the
 predicted error from NLOS-classified ranges, which then enter one weighted
-localization with every anchor.  ``*_oracle`` rows use the true conditions (an upper
+localization with every anchor.  ``cir_resid`` / ``p4_cir_resid`` -- the forest fed the CIR features *and* two
+constant-cost range features of the epoch (the all-anchor residual of the range and
+that residual minus the epoch's median), trained on the same self-labels.
+``*_oracle`` rows use the true conditions (an upper
 reference, not a method).
 
 Everything stochastic is seeded from ``seed``; the tables carry P4's numbers in
@@ -121,6 +124,16 @@ def corrected_localization(anchors, ranges, nlos, error_pred, *, nlos_std_m: flo
     return sol.position, sol.status
 
 
+def residual_features(anchors: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+    """Constant-cost range features of every anchor-tag range (ours): the residual of the
+    all-anchor position (eq. 6 with every anchor) and that residual minus the epoch's
+    median residual.  Shape ``(E, N, 2)``; NaN where the epoch cannot be located."""
+    from ..localization import localize
+
+    r = localize(anchors, ranges).residuals
+    return np.stack([r, r - np.nanmedian(r, axis=1, keepdims=True)], axis=2)
+
+
 def _acc(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
     pred, truth = np.asarray(pred, bool), np.asarray(truth, bool)
     los = float(np.mean(~pred[~truth])) * 100 if (~truth).any() else float("nan")
@@ -142,7 +155,7 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
     -------
     dict
         ``labelling`` [{N, Q, acc_los, acc_nlos, acc_balanced, classified_pct, h, p4_*}],
-        ``rf`` [{N, model (p4 | selftrain), eval (ambiguous | heldout_scene), acc_los, acc_nlos, acc_balanced}],
+        ``rf`` [{N, model (p4 | selftrain | cir_resid), eval (ambiguous | heldout_scene), acc_los, acc_nlos, acc_balanced}],
         ``localization`` [{N, Q, method, mean_m, std_m, p95_m, peb_m, p4_mean_m, p4_std_m}],
         ``database`` (summary), ``bandwidths``, ``runtime_s``.
     """
@@ -165,7 +178,7 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
         h = choice.h
         bandwidths[n] = {"h": h, "score": choice.score}
         # 2. training scene: labels (TABLE II) and the self-labelled training set
-        xs, ys, amb_x, amb_t, reg_x, reg_y = [], [], [], [], [], []
+        xs, ys, amb_x, amb_t, reg_x, reg_y, xr, amb_xr = [], [], [], [], [], [], [], []
         for q in qs:
             s = sample_links(db_train, anchors, grid, q, gen)
             an = subset_residuals(anchors, s["ranges_m"])
@@ -178,13 +191,16 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
             if q == 0.0:
                 continue
             feats = db_train.features[s["db_index"]]
+            featr = np.concatenate([feats, residual_features(anchors, s["ranges_m"])], axis=2)
             tmask, target = nlos_error_targets(anchors, s["ranges_m"], labels)
             reg_x.append(feats[tmask])
             reg_y.append(target[tmask])
             done = labels != LABEL_AMBIGUOUS
             xs.append(feats[done])
+            xr.append(featr[done])
             ys.append(labels[done] == LABEL_NLOS)
             amb_x.append(feats[~done])
+            amb_xr.append(featr[~done])
             amb_t.append(s["nlos"][~done])
         x, y = np.concatenate(xs), np.concatenate(ys)
         if y.all() or not y.any():
@@ -196,18 +212,26 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
         clf2, st_info = self_train(clf, x, y, ax, seed=seed + 100 + n)
         rf_info[n]["self_training"] = st_info
         rf_rows.append({"N": n, "eval": "ambiguous", "model": "selftrain", **_acc(clf2.predict(ax), at)})
+        x3 = np.nan_to_num(np.concatenate(xr))
+        clf3, info3 = train_classifier(x3, y, seed=seed + 300 + n, quick=quick)
+        rf_info[n]["cir_resid"] = info3
+        rf_rows.append({"N": n, "eval": "ambiguous", "model": "cir_resid",
+                        **_acc(clf3.predict(np.nan_to_num(np.concatenate(amb_xr))), at)})
         rx, ry = np.concatenate(reg_x), np.concatenate(reg_y)
         reg = rf_regressor(rx, ry, seed=seed + 200 + n, quick=quick) if len(ry) >= 20 else None
         nlos_std = float(np.std(ry - reg.predict(rx))) if reg is not None else 1.0
         rf_info[n]["regressor"] = {"n_train": int(len(ry)), "target_mean_m": float(ry.mean()) if len(ry) else None,
                                    "in_sample_std_m": nlos_std}
         # 3. held-out scene (other database half): classifier accuracy and localization
-        held_truth, held_pred, held_pred2 = [], [], []
+        held_truth, held_pred, held_pred2, held_pred3 = [], [], [], []
         for q in qs:
             s = sample_links(db_test, anchors, grid, q, gen)
             fx = db_test.features[s["db_index"]].reshape(-1, x.shape[1])
             pred = clf.predict(fx).reshape(s["nlos"].shape).astype(bool)
             pred2 = clf2.predict(fx).reshape(s["nlos"].shape).astype(bool)
+            fr = np.concatenate([db_test.features[s["db_index"]], residual_features(anchors, s["ranges_m"])], axis=2)
+            pred3 = clf3.predict(np.nan_to_num(fr.reshape(-1, fr.shape[2]))).reshape(s["nlos"].shape).astype(bool)
+            held_pred3.append(pred3.ravel())
             err_pred = reg.predict(fx).reshape(s["nlos"].shape) if reg is not None else np.zeros(s["nlos"].shape)
             held_truth.append(s["nlos"].ravel())
             held_pred.append(pred.ravel())
@@ -223,6 +247,7 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
                 "p4": p4_mitigation(anchors, s["ranges_m"], pred, analysis=an)[0],
                 "p4_oracle": p4_mitigation(anchors, s["ranges_m"], s["nlos"], analysis=an)[0],
                 "p4_selftrain": p4_mitigation(anchors, s["ranges_m"], pred2, analysis=an)[0],
+                "p4_cir_resid": p4_mitigation(anchors, s["ranges_m"], pred3, analysis=an)[0],
                 "selftrain_rfreg": corrected_localization(anchors, s["ranges_m"], pred2, err_pred,
                                                           nlos_std_m=max(nlos_std, sigma), los_std_m=sigma)[0],
             }
@@ -236,6 +261,7 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
         truth_all = np.concatenate(held_truth)
         rf_rows.append({"N": n, "eval": "heldout_scene", "model": "p4", **_acc(np.concatenate(held_pred), truth_all)})
         rf_rows.append({"N": n, "eval": "heldout_scene", "model": "selftrain", **_acc(np.concatenate(held_pred2), truth_all)})
+        rf_rows.append({"N": n, "eval": "heldout_scene", "model": "cir_resid", **_acc(np.concatenate(held_pred3), truth_all)})
     return {
         "database": {**db.summary(), "train_half": int(len(db_train)), "test_half": int(len(db_test))},
         "grid_points": int(len(grid)),
