@@ -16,6 +16,7 @@ def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("p4")
     argv = sys.argv
     sys.argv = ["p4_self_learning.py", "--out", str(out), "--quick", "--databases", "synthetic_3db,kolakowski2018"]
+    # (the Hanyang dynamic comparison runs too when the data are present: quick, ~1 s)
     try:
         with pytest.raises(SystemExit) as ex:
             runpy.run_path(str(repo_root() / "experiments" / "p4_self_learning.py"), run_name="__main__")
@@ -47,3 +48,16 @@ def test_mitigation_helps_where_there_is_nlos(report):
             assert all(x["mean_m"] >= 0.5 * x["peb_m"] for x in r.values())
     if "skipped" not in report["kolakowski2018"]:
         assert report["kolakowski2018"]["labelling"]
+
+
+def test_residual_features_beat_cir_features_alone(report):
+    """Ours vs P4 on the held-out scene: the forest that also sees the all-anchor residual
+    classifies better than P4's CIR-only forest for every N (quick run, seed 0: 84-88 % vs
+    67-72 % balanced; the 5-point margin is well inside that gap), and its mitigation is
+    at least as good as P4's at Q = 30 %."""
+    sec = report["synthetic_3db"]
+    held = {(r["N"], r["model"]): r for r in sec["rf"] if r["eval"] == "heldout_scene"}
+    loc = {(r["N"], r["Q"], r["method"]): r for r in sec["localization"]}
+    for n in range(5, 10):
+        assert held[(n, "cir_resid")]["acc_balanced"] > held[(n, "p4")]["acc_balanced"] + 5.0
+        assert loc[(n, 0.3, "p4_cir_resid")]["mean_m"] <= loc[(n, 0.3, "p4")]["mean_m"]
