@@ -57,6 +57,7 @@ def markdown(rep: dict) -> str:
          "the RF is trained on self-labels only.", ""]
     for key, r in rep["databases"].items():
         L.append(p4_markdown(key, r))
+        L += [f"![{Path(f).stem}]({f})" for f in rep.get("figures", []) if Path(f).name.startswith(key)] + [""]
     rows = rep.get("hanyang2025")
     if rows:
         L += ["## Hanyang 2025 dynamic runs (4 real anchors, RTK truth) vs the authors' LS / ESKF", "",
@@ -97,6 +98,10 @@ def main(argv=None) -> int:
     rep["runtime_s"] = round(time.time() - t0, 1)
     args.out.mkdir(parents=True, exist_ok=True)
     # the issue's machine-readable keys at the top level of each database section
+    (args.out / "report.json").write_text(json.dumps({**rep, **rep["databases"]}, indent=2, default=float) + "\n")
+    from uwbml.evaluation.p4 import p4_figures
+
+    rep["figures"] = [f for key, r in rep["databases"].items() for f in p4_figures(key, r, args.out)]
     (args.out / "report.json").write_text(json.dumps({**rep, **rep["databases"]}, indent=2, default=float) + "\n")
     (args.out / "report.md").write_text(markdown(rep))
     print(json.dumps({"report": str(args.out / "report.json"), "runtime_s": rep["runtime_s"]}))

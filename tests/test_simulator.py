@@ -138,7 +138,8 @@ def test_demo_quick_writes_the_machine_readable_outputs(tmp_path):
         assert set(rep["generator"]["cir_stats"][dev]) >= {"n_peaks", "first_last_ns", "energy", "med_ns", "rms_ns"}
     assert (tmp_path / "demo" / "report.md").read_text().startswith("# uwbml demo")
     figs = sorted(p.name for p in (tmp_path / "demo" / "figures").glob("*.png"))
-    assert figs == ["error_distributions.png", "error_vs_distance.png", "example_cirs.png"]
+    assert figs == ["error_distributions.png", "error_vs_distance.png", "example_cirs.png", "p4_synthetic_3db_bandwidth.png",
+                    "p4_synthetic_3db_localization.png", "p4_synthetic_3db_rf_accuracy.png"]
     assert list((tmp_path / "demo" / "data").glob("*/manifest.json"))
     # the P4 pipeline section (issue 4): self-labels, forest, mitigation on a held-out scene
     p4 = rep["p4"]

@@ -147,6 +147,9 @@ def run_demo(out_dir: str | Path = "out/demo", *, quick: bool = False, seed: int
 
     report["figures"] = demo_figures(frames, cals, mixed, out / "figures")
     report["p4"] = p4_section(quick=quick, seed=seed, progress=progress)
+    from .p4 import p4_figures
+
+    report["figures"] += [Path(f).name for f in p4_figures("p4_synthetic_3db", report["p4"], out)]
     report["closed_loop"] = closed_loop_section(out / "closed_loop_hanyang")
     report["runtime_s"] = round(time.time() - t0, 1)
     (out / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")

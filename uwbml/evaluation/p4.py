@@ -46,7 +46,7 @@ from ..rng import as_generator
 from .p4_data import MeasurementDatabase, p4_anchors, p4_grid, sample_links
 from .reference import P4_TABLE_II, P4_TABLE_III
 
-__all__ = ["run_p4", "p4_markdown", "train_classifier", "QS", "NS"]
+__all__ = ["run_p4", "p4_markdown", "p4_figures", "train_classifier", "QS", "NS"]
 
 NS = (5, 6, 7, 8, 9)
 QS = (0.0, 0.3, 0.5)
@@ -176,7 +176,10 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
             dev.append((subset_residuals(anchors, s["ranges_m"]).anchor_residual, s["nlos"]))
         choice = choose_bandwidth(dev)
         h = choice.h
-        bandwidths[n] = {"h": h, "score": choice.score}
+        bandwidths[n] = {"h": h, "score": choice.score,
+                         "curve": [{"h": t["h"], "score": t["score"],
+                                    "acc_balanced": [p["acc_balanced"] for p in t["per_set"]],
+                                    "classified_pct": [p["classified_pct"] for p in t["per_set"]]} for t in choice.table]}
         # 2. training scene: labels (TABLE II) and the self-labelled training set
         xs, ys, amb_x, amb_t, reg_x, reg_y, xr, amb_xr = [], [], [], [], [], [], [], []
         for q in qs:
@@ -310,3 +313,83 @@ def p4_markdown(key: str, r: dict) -> str:
                  f"{_f(x['std_m'], 3)} | {_f(x.get('p4_std_m'), 2)} | {_f(x['p95_m'], 3)} | {_f(x['peb_m'], 3)} |")
     L.append("")
     return "\n".join(L)
+
+
+def p4_figures(key: str, r: dict, out_dir) -> list[str]:
+    """Figures of one database's section: the bandwidth choice (P4 Fig. 6), the forests'
+    accuracy per N (P4 Fig. 7) and the localization error per method beside the PEB.
+    Returns the written paths (relative to ``out_dir``)."""
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    paths = []
+    if "skipped" in r:
+        return paths
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), sharex=True)
+    for n, b in r["bandwidths"].items():
+        hs = [c["h"] for c in b["curve"]]
+        axes[0].plot(hs, [np.mean(c["acc_balanced"]) for c in b["curve"]], label=f"N={n}")
+        axes[1].plot(hs, [np.mean(c["classified_pct"]) for c in b["curve"]], label=f"N={n}")
+    axes[0].set_ylabel("balanced accuracy % (Q 30/50 mean)")
+    axes[1].set_ylabel("classified epochs %")
+    for ax in axes:
+        ax.set_xlabel("KDE bandwidth h (m)")
+        ax.grid(alpha=0.3)
+    axes[1].legend(fontsize=7)
+    fig.suptitle(f"{key}: residual self-labelling vs bandwidth (P4 Fig. 6)")
+    fig.tight_layout()
+    name = f"figures/{key}_bandwidth.png"
+    fig.savefig(out / name, dpi=90)
+    plt.close(fig)
+    paths.append(name)
+
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    ns = sorted({x["N"] for x in r["rf"]})
+    combos = [("p4", "ambiguous"), ("p4", "heldout_scene"), ("cir_resid", "heldout_scene")]
+    w = 0.13
+    for k, (model, ev) in enumerate(combos):
+        rows = {x["N"]: x for x in r["rf"] if x.get("model", "p4") == model and x["eval"] == ev}
+        xs = np.arange(len(ns)) + (k - 1) * 2 * w
+        ax.bar(xs - w / 2, [rows[n]["acc_los"] for n in ns], w, label=f"{model} {ev} LOS")
+        ax.bar(xs + w / 2, [rows[n]["acc_nlos"] for n in ns], w, label=f"{model} {ev} NLOS", alpha=0.7)
+    ax.axhline(95, color="k", lw=0.8, ls="--")
+    ax.axhline(90, color="k", lw=0.8, ls=":")
+    ax.set_xticks(np.arange(len(ns)), [f"N={n}" for n in ns])
+    ax.set_ylabel("accuracy %")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=6, ncol=3)
+    ax.set_title(f"{key}: self-trained forest (P4 Fig. 7: LOS > 95 %, NLOS > 90 %)")
+    fig.tight_layout()
+    name = f"figures/{key}_rf_accuracy.png"
+    fig.savefig(out / name, dpi=90)
+    plt.close(fig)
+    paths.append(name)
+
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.5), sharey=True)
+    methods = ["none", "chen", "p4", "p4_cir_resid", "p4_oracle"]
+    for ax, q in zip(axes, (0.0, 0.3, 0.5), strict=True):
+        rows = [x for x in r["localization"] if x["Q"] == q]
+        for m in methods:
+            pts = sorted((x["N"], x["mean_m"]) for x in rows if x["method"] == m)
+            if pts:
+                ax.plot(*zip(*pts, strict=True), marker="o", label=m)
+        peb = sorted({(x["N"], x["peb_m"]) for x in rows})
+        ax.plot(*zip(*peb, strict=True), "k--", label="PEB")
+        ax.set_title(f"Q = {q * 100:.0f} %")
+        ax.set_xlabel("anchors N")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("mean position error (m)")
+    axes[-1].legend(fontsize=7)
+    fig.suptitle(f"{key}: localization on the held-out scene")
+    fig.tight_layout()
+    name = f"figures/{key}_localization.png"
+    fig.savefig(out / name, dpi=90)
+    plt.close(fig)
+    paths.append(name)
+    return paths
