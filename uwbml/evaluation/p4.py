@@ -25,6 +25,8 @@ predicted error from NLOS-classified ranges, which then enter one weighted
 localization with every anchor.  ``cir_resid`` / ``p4_cir_resid`` -- the forest fed the CIR features *and* two
 constant-cost range features of the epoch (the all-anchor residual of the range and
 that residual minus the epoch's median), trained on the same self-labels.
+``cir_resid_rfreg`` -- that forest's NLOS decisions corrected by a regressor fed the
+same features (CIR + residual), then one weighted localization with every anchor.
 ``*_oracle`` rows use the true conditions (an upper
 reference, not a method).
 
@@ -181,7 +183,7 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
                                     "acc_balanced": [p["acc_balanced"] for p in t["per_set"]],
                                     "classified_pct": [p["classified_pct"] for p in t["per_set"]]} for t in choice.table]}
         # 2. training scene: labels (TABLE II) and the self-labelled training set
-        xs, ys, amb_x, amb_t, reg_x, reg_y, xr, amb_xr = [], [], [], [], [], [], [], []
+        xs, ys, amb_x, amb_t, reg_x, reg_y, xr, amb_xr, reg_xr = [], [], [], [], [], [], [], [], []
         for q in qs:
             s = sample_links(db_train, anchors, grid, q, gen)
             an = subset_residuals(anchors, s["ranges_m"])
@@ -197,6 +199,7 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
             featr = np.concatenate([feats, residual_features(anchors, s["ranges_m"])], axis=2)
             tmask, target = nlos_error_targets(anchors, s["ranges_m"], labels)
             reg_x.append(feats[tmask])
+            reg_xr.append(featr[tmask])
             reg_y.append(target[tmask])
             done = labels != LABEL_AMBIGUOUS
             xs.append(feats[done])
@@ -225,6 +228,9 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
         nlos_std = float(np.std(ry - reg.predict(rx))) if reg is not None else 1.0
         rf_info[n]["regressor"] = {"n_train": int(len(ry)), "target_mean_m": float(ry.mean()) if len(ry) else None,
                                    "in_sample_std_m": nlos_std}
+        rxr = np.nan_to_num(np.concatenate(reg_xr))
+        reg3 = rf_regressor(rxr, ry, seed=seed + 400 + n, quick=quick) if len(ry) >= 20 else None
+        nlos_std3 = float(np.std(ry - reg3.predict(rxr))) if reg3 is not None else 1.0
         # 3. held-out scene (other database half): classifier accuracy and localization
         held_truth, held_pred, held_pred2, held_pred3 = [], [], [], []
         for q in qs:
@@ -235,6 +241,8 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
             fr = np.concatenate([db_test.features[s["db_index"]], residual_features(anchors, s["ranges_m"])], axis=2)
             pred3 = clf3.predict(np.nan_to_num(fr.reshape(-1, fr.shape[2]))).reshape(s["nlos"].shape).astype(bool)
             held_pred3.append(pred3.ravel())
+            flat_r = np.nan_to_num(fr.reshape(-1, fr.shape[2]))
+            err3 = reg3.predict(flat_r).reshape(s["nlos"].shape) if reg3 is not None else np.zeros(s["nlos"].shape)
             err_pred = reg.predict(fx).reshape(s["nlos"].shape) if reg is not None else np.zeros(s["nlos"].shape)
             held_truth.append(s["nlos"].ravel())
             held_pred.append(pred.ravel())
@@ -251,6 +259,8 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
                 "p4_oracle": p4_mitigation(anchors, s["ranges_m"], s["nlos"], analysis=an)[0],
                 "p4_selftrain": p4_mitigation(anchors, s["ranges_m"], pred2, analysis=an)[0],
                 "p4_cir_resid": p4_mitigation(anchors, s["ranges_m"], pred3, analysis=an)[0],
+                "cir_resid_rfreg": corrected_localization(anchors, s["ranges_m"], pred3, err3,
+                                                          nlos_std_m=max(nlos_std3, sigma), los_std_m=sigma)[0],
                 "selftrain_rfreg": corrected_localization(anchors, s["ranges_m"], pred2, err_pred,
                                                           nlos_std_m=max(nlos_std, sigma), los_std_m=sigma)[0],
             }
