@@ -338,9 +338,16 @@ def p4_figures(key: str, r: dict, out_dir) -> list[str]:
 
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
-    paths = []
+    paths: list[str] = []
     if "skipped" in r:
         return paths
+
+    def save(fig, tag: str) -> str:
+        fig.tight_layout()
+        name = f"figures/{key}_{tag}.png"
+        fig.savefig(out / name, dpi=90)
+        plt.close(fig)
+        return name
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), sharex=True)
     for n, b in r["bandwidths"].items():
         hs = [c["h"] for c in b["curve"]]
@@ -353,11 +360,7 @@ def p4_figures(key: str, r: dict, out_dir) -> list[str]:
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=7)
     fig.suptitle(f"{key}: residual self-labelling vs bandwidth (P4 Fig. 6)")
-    fig.tight_layout()
-    name = f"figures/{key}_bandwidth.png"
-    fig.savefig(out / name, dpi=90)
-    plt.close(fig)
-    paths.append(name)
+    paths.append(save(fig, "bandwidth"))
 
     fig, ax = plt.subplots(figsize=(8, 3.5))
     ns = sorted({x["N"] for x in r["rf"]})
@@ -375,11 +378,7 @@ def p4_figures(key: str, r: dict, out_dir) -> list[str]:
     ax.set_ylim(0, 100)
     ax.legend(fontsize=6, ncol=3)
     ax.set_title(f"{key}: self-trained forest (P4 Fig. 7: LOS > 95 %, NLOS > 90 %)")
-    fig.tight_layout()
-    name = f"figures/{key}_rf_accuracy.png"
-    fig.savefig(out / name, dpi=90)
-    plt.close(fig)
-    paths.append(name)
+    paths.append(save(fig, "rf_accuracy"))
 
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.5), sharey=True)
     methods = ["none", "chen", "p4", "p4_cir_resid", "p4_oracle"]
@@ -397,9 +396,5 @@ def p4_figures(key: str, r: dict, out_dir) -> list[str]:
     axes[0].set_ylabel("mean position error (m)")
     axes[-1].legend(fontsize=7)
     fig.suptitle(f"{key}: localization on the held-out scene")
-    fig.tight_layout()
-    name = f"figures/{key}_localization.png"
-    fig.savefig(out / name, dpi=90)
-    plt.close(fig)
-    paths.append(name)
+    paths.append(save(fig, "localization"))
     return paths
