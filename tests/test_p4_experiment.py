@@ -33,7 +33,9 @@ def test_report_has_the_issue_keys(report):
     assert {r["N"] for r in sec["rf"]} == set(range(5, 10))
     methods = {r["method"] for r in sec["localization"]}
     assert {"none", "los_only", "chen", "p4"} <= methods
-    assert all({"mean_m", "std_m", "p95_m", "peb_m"} <= set(r) for r in sec["localization"])
+    assert all({"mean_m", "std_m", "p95_m", "peb_m", "eval"} <= set(r) for r in sec["localization"])
+    # P4's own protocol (localization on the training scene's ambiguous epochs) is reported too
+    assert {r["eval"] for r in sec["localization"]} == {"heldout_scene", "p4_protocol"}
 
 
 def test_mitigation_helps_where_there_is_nlos(report):
@@ -41,7 +43,7 @@ def test_mitigation_helps_where_there_is_nlos(report):
     no method may beat the position error bound by more than the bound's own spread allows
     (mean error >= 0.5 x mean PEB: the PEB is a per-location lower bound on the RMS error)."""
     for key in ("synthetic_3db",):
-        rows = report[key]["localization"]
+        rows = [x for x in report[key]["localization"] if x["eval"] == "heldout_scene"]
         for n in range(5, 10):
             r = {x["method"]: x for x in rows if x["N"] == n and x["Q"] == 0.3}
             assert r["p4_oracle"]["mean_m"] < r["none"]["mean_m"]
@@ -57,7 +59,7 @@ def test_residual_features_beat_cir_features_alone(report):
     at least as good as P4's at Q = 30 %."""
     sec = report["synthetic_3db"]
     held = {(r["N"], r["model"]): r for r in sec["rf"] if r["eval"] == "heldout_scene"}
-    loc = {(r["N"], r["Q"], r["method"]): r for r in sec["localization"]}
+    loc = {(r["N"], r["Q"], r["method"]): r for r in sec["localization"] if r["eval"] == "heldout_scene"}
     for n in range(5, 10):
         assert held[(n, "cir_resid")]["acc_balanced"] > held[(n, "p4")]["acc_balanced"] + 5.0
         assert loc[(n, 0.3, "p4_cir_resid")]["mean_m"] <= loc[(n, 0.3, "p4")]["mean_m"]

@@ -158,7 +158,9 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
     dict
         ``labelling`` [{N, Q, acc_los, acc_nlos, acc_balanced, classified_pct, h, p4_*}],
         ``rf`` [{N, model (p4 | selftrain | cir_resid), eval (ambiguous | heldout_scene), acc_los, acc_nlos, acc_balanced}],
-        ``localization`` [{N, Q, method, mean_m, std_m, p95_m, peb_m, p4_mean_m, p4_std_m}],
+        ``localization`` [{N, Q, method, eval, mean_m, std_m, p95_m, peb_m, p4_mean_m, p4_std_m}]
+        (``eval``: ``heldout_scene``, or ``p4_protocol`` -- P4's test set, the epochs of the
+        training scene whose residuals were ambiguous, for none / p4 / p4_cir_resid),
         ``database`` (summary), ``bandwidths``, ``runtime_s``.
     """
     from tqdm.auto import tqdm
@@ -184,6 +186,7 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
                                     "classified_pct": [p["classified_pct"] for p in t["per_set"]]} for t in choice.table]}
         # 2. training scene: labels (TABLE II) and the self-labelled training set
         xs, ys, amb_x, amb_t, reg_x, reg_y, xr, amb_xr, reg_xr = [], [], [], [], [], [], [], [], []
+        protocol = []  # (q, sample, ambiguous-epoch mask, features with residuals) of P4's test set
         for q in qs:
             s = sample_links(db_train, anchors, grid, q, gen)
             an = subset_residuals(anchors, s["ranges_m"])
@@ -202,6 +205,7 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
             reg_xr.append(featr[tmask])
             reg_y.append(target[tmask])
             done = labels != LABEL_AMBIGUOUS
+            protocol.append((q, s, ~done.all(axis=1), featr))
             xs.append(feats[done])
             xr.append(featr[done])
             ys.append(labels[done] == LABEL_NLOS)
@@ -223,6 +227,21 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
         rf_info[n]["cir_resid"] = info3
         rf_rows.append({"N": n, "eval": "ambiguous", "model": "cir_resid",
                         **_acc(clf3.predict(np.nan_to_num(np.concatenate(amb_xr))), at)})
+        for q, s, amb, featr in protocol:  # P4's protocol: localization on the ambiguous epochs
+            if not amb.any():
+                continue
+            rng_a, nl_a, fa = s["ranges_m"][amb], s["nlos"][amb], featr[amb]
+            p1 = clf.predict(fa[..., :x.shape[1]].reshape(-1, x.shape[1])).reshape(nl_a.shape).astype(bool)
+            p3 = clf3.predict(np.nan_to_num(fa.reshape(-1, fa.shape[2]))).reshape(nl_a.shape).astype(bool)
+            ref = P4_TABLE_III.get((n, int(round(q * 100))), {})
+            peb = position_error_bound(anchors, grid[amb], sigma, mask=~nl_a)
+            for name, pos in (("none", no_mitigation(anchors, rng_a)[0]), ("p4", p4_mitigation(anchors, rng_a, p1)[0]),
+                              ("p4_cir_resid", p4_mitigation(anchors, rng_a, p3)[0])):
+                row = {"N": n, "Q": q, "method": name, "eval": "p4_protocol",
+                       **_stats(np.linalg.norm(pos - grid[amb], axis=1)), "peb_m": float(np.mean(peb[np.isfinite(peb)]))}
+                if name in ref:
+                    row["p4_mean_m"], row["p4_std_m"] = ref[name]
+                loc_rows.append(row)
         rx, ry = np.concatenate(reg_x), np.concatenate(reg_y)
         reg = rf_regressor(rx, ry, seed=seed + 200 + n, quick=quick) if len(ry) >= 20 else None
         nlos_std = float(np.std(ry - reg.predict(rx))) if reg is not None else 1.0
@@ -267,7 +286,8 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
             ref = P4_TABLE_III.get((n, int(round(q * 100))), {})
             for name, pos in methods.items():
                 err = np.linalg.norm(pos - tags, axis=1)
-                row = {"N": n, "Q": q, "method": name, **_stats(err), "peb_m": float(np.mean(peb[np.isfinite(peb)]))}
+                row = {"N": n, "Q": q, "method": name, "eval": "heldout_scene", **_stats(err),
+                       "peb_m": float(np.mean(peb[np.isfinite(peb)]))}
                 if name in ref:
                     row["p4_mean_m"], row["p4_std_m"] = ref[name]
                 loc_rows.append(row)
@@ -317,9 +337,9 @@ def p4_markdown(key: str, r: dict) -> str:
     for x in r["rf"]:
         L.append(f"| {x['N']} | {x.get('model', 'p4')} | {x['eval']} | {_f(x['acc_los'])} | {_f(x['acc_nlos'])} | {_f(x['acc_balanced'])} | {x['n']} |")
     L += ["", "### Localization error (P4 TABLE III), m", "",
-          "| N | Q % | method | mean | (P4) | std | (P4) | P95 | PEB |", "|---|---|---|---|---|---|---|---|---|"]
-    for x in r["localization"]:
-        L.append(f"| {x['N']} | {x['Q'] * 100:.0f} | {x['method']} | {_f(x['mean_m'], 3)} | {_f(x.get('p4_mean_m'), 2)} | "
+          "| N | Q % | evaluated on | method | mean | (P4) | std | (P4) | P95 | PEB |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for x in sorted(r["localization"], key=lambda x: (x["N"], x["Q"], x.get("eval", "heldout_scene") != "p4_protocol")):
+        L.append(f"| {x['N']} | {x['Q'] * 100:.0f} | {x.get('eval', 'heldout_scene')} | {x['method']} | {_f(x['mean_m'], 3)} | {_f(x.get('p4_mean_m'), 2)} | "
                  f"{_f(x['std_m'], 3)} | {_f(x.get('p4_std_m'), 2)} | {_f(x['p95_m'], 3)} | {_f(x['peb_m'], 3)} |")
     L.append("")
     return "\n".join(L)
@@ -383,7 +403,7 @@ def p4_figures(key: str, r: dict, out_dir) -> list[str]:
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.5), sharey=True)
     methods = ["none", "chen", "p4", "p4_cir_resid", "p4_oracle"]
     for ax, q in zip(axes, (0.0, 0.3, 0.5), strict=True):
-        rows = [x for x in r["localization"] if x["Q"] == q]
+        rows = [x for x in r["localization"] if x["Q"] == q and x.get("eval", "heldout_scene") == "heldout_scene"]
         for m in methods:
             pts = sorted((x["N"], x["mean_m"]) for x in rows if x["method"] == m)
             if pts:
