@@ -49,6 +49,7 @@ from .cir_setup import (
     _sim_conditions,
     simulate_matching,
 )
+from .report import _jsonable
 
 __all__ = [
     "CIR_LEVEL_FEATURES",
@@ -434,18 +435,6 @@ def _subsample(frame: pd.DataFrame, n: int, rng: np.random.Generator) -> pd.Data
         return frame
     keep = rng.random(len(frame)) < n / len(frame)
     return frame[keep]
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if np.isfinite(obj) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    return obj
 
 
 def cir_level_report(

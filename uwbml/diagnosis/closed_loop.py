@@ -118,7 +118,7 @@ def run_closed_loop(
     rep["dataset"] = dataset.name
     rep["import_counts"] = {k: v for k, v in imp.counts.items() if isinstance(v, (int, float, dict))}
     rep["quick"] = quick
-    run_cir = (dataset.cir if cir is None else cir) and all(c in df.columns for c in _CIR_COLUMNS[:1])
+    run_cir = (dataset.cir if cir is None else cir) and "cir_re" in df.columns
     if run_cir:
         from .cir_level import cir_level_report
 

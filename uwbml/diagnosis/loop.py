@@ -338,7 +338,10 @@ def diagnose(
                     f"({fit.cv_rmse_m:.4g} vs {fit.baseline_cv_rmse_m:.4g} m)")
             break  # the ranking above is still the remaining structure
         oos_total += fit.cv_predict(work, resid, folds)
-        spec = effect_spec(fit, work, label=_label(model, _spec_name(fit, work)))
+        spec = effect_spec(fit, work)
+        label = _label(model, spec["name"])
+        if label != spec["name"]:
+            spec["label"] = label
         expected = resid - fit.predict(work)
         model = model.with_effect(spec)
         off, step_notes = predict_offsets(model, work, covariates=cov, simulated=simulated)
@@ -391,7 +394,3 @@ def diagnose(
         "_model": model,
         "_trace": {"index": work.index, "residuals": trace},
     }
-
-
-def _spec_name(fit, work) -> str:
-    return effect_spec(fit, work)["name"]

@@ -254,10 +254,11 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
         held_truth, held_pred, held_pred2, held_pred3 = [], [], [], []
         for q in qs:
             s = sample_links(db_test, anchors, grid, q, gen)
-            fx = db_test.features[s["db_index"]].reshape(-1, x.shape[1])
+            ft = db_test.features[s["db_index"]]
+            fx = ft.reshape(-1, x.shape[1])
             pred = clf.predict(fx).reshape(s["nlos"].shape).astype(bool)
             pred2 = clf2.predict(fx).reshape(s["nlos"].shape).astype(bool)
-            fr = np.concatenate([db_test.features[s["db_index"]], residual_features(anchors, s["ranges_m"])], axis=2)
+            fr = np.concatenate([ft, residual_features(anchors, s["ranges_m"])], axis=2)
             pred3 = clf3.predict(np.nan_to_num(fr.reshape(-1, fr.shape[2]))).reshape(s["nlos"].shape).astype(bool)
             held_pred3.append(pred3.ravel())
             flat_r = np.nan_to_num(fr.reshape(-1, fr.shape[2]))

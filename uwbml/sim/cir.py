@@ -489,6 +489,16 @@ def signal_floor_std(device: DeviceProfile, clean_peak: np.ndarray) -> np.ndarra
     return np.asarray(clean_peak, float) * 10.0 ** (-dr / 20.0) / np.sqrt(dims)
 
 
+def add_signal_floor(arrays: list[np.ndarray], floor_std: np.ndarray, rng: np.random.Generator) -> None:
+    """Add, in place, white noise of per-row std ``floor_std`` (per real dimension) to each
+    array of shape ``(n, taps)`` (float32 planes or complex64 samples)."""
+    extra = np.asarray(floor_std, dtype=np.float32)[:, None]
+    for a in arrays:
+        noise = np.empty_like(a)
+        gaussian_fill(noise.view(np.float32), 1.0, rng)
+        a += noise * extra
+
+
 def detect_in_window(
     noiseless,
     device: DeviceProfile,
@@ -531,11 +541,7 @@ def detect_in_window(
     win = [add_noise(_taps_at(t, idx, first_tap), sd, rng) for t in tones]
     noise = _noise_estimate_draw(device, n, rng)
     if extra_noise_std is not None:
-        extra = np.asarray(extra_noise_std, dtype=np.float32)[:, None]
-        for w in win:
-            floor = np.empty(w.shape, dtype=w.dtype)
-            gaussian_fill(floor.view(np.float32), 1.0, rng)
-            w += floor * extra
+        add_signal_floor(win, extra_noise_std, rng)
         noise = (noise[0], noise[1] * np.sqrt(1.0 + (np.asarray(extra_noise_std, float) / sd) ** 2))
     samples = energy_samples(win) if device.cir_kind == "energy" else win[0]
     det = detect_first_path(samples, device, noise=noise)

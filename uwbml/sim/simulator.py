@@ -19,8 +19,9 @@ from ..channel.link import check_distances, propagate
 from ..channel.pathloss import SPEED_OF_LIGHT_M_S
 from ..devices import DeviceProfile, get_device
 from ..errors import SimulationError
-from ..rng import RNGLike, as_generator, child_seed, gaussian_fill
+from ..rng import RNGLike, as_generator, child_seed
 from .cir import (
+    add_signal_floor,
     crossing_lead_taps,
     detect_first_path,
     detect_in_window,
@@ -394,11 +395,7 @@ def _cir_block(links, dev, rng, cfg, materials, repeats, cir_re, cir_im):
         planes = noisy_planes(clean_r, first, taps_n, sd, rng, out=out)
         floor_sd = signal_floor_std(dev, _row_max(np.abs(clean_r)))
         if floor_sd is not None:  # signal-dependent floor (link.cir_dynamic_range_db)
-            extra = floor_sd.astype(np.float32)[:, None]
-            for plane in planes:
-                noise = np.empty_like(plane)
-                gaussian_fill(noise, 1.0, rng)
-                plane += noise * extra
+            add_signal_floor(planes, floor_sd, rng)
         stat = mag = _magnitude(planes)
     det_a = detect_first_path(None, dev, statistic=stat)
     det_b = detect_in_window(clean_r, dev, det_a.peak_index, rng, first_tap=first, extra_noise_std=floor_sd)
