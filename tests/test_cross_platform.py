@@ -253,3 +253,33 @@ def test_quick_report_has_leave_one_device_out(quick_report):
     for c in ld:
         assert c["held_out_device"] not in c["train_devices"] and len(c["train_devices"]) == 3
         np.testing.assert_allclose(c["reduction"], 1 - c["mu_corr_m"] / c["mu_init_m"], rtol=1e-9)
+
+
+def test_visible_conditions_follow_the_materials_file():
+    from uwbml.evaluation.cross_platform import visible_conditions
+
+    m = visible_conditions(["los", "concrete", "drywall", "human", "metal", "ndp", "unknown_thing"])
+    assert m["los"] == m["concrete"] == m["drywall"] == "faint"  # 0-5 dB on the direct path
+    assert m["human"] == "human" and m["metal"] == "metal"  # 35-40 dB
+    assert m["ndp"] == "ndp"  # no direct path
+    assert m["unknown_thing"] == "unknown_thing"  # not in the file: counted as visible
+
+
+def test_quick_report_information_bounds(quick_report):
+    """The oracle that knows the true condition must beat the one that knows only the visible ones.
+
+    Both use the same training medians; grouping conditions can only lose information,
+    so up to split-to-split noise (quick run: a few hundred test rows) the full oracle
+    is at least as good; the bounds are the same kind of numbers as the matrix cells.
+    """
+    _, rep = quick_report
+    b = {(x["bound"], x["device"]): x for x in rep["information_bounds"]}
+    assert set(b) == {(k, d) for k in ("condition_oracle", "visible_condition") for d in DEVICES}
+    init = {c["test"]: c["mu_init_m"] for c in rep["matrix"]}
+    for d in DEVICES:
+        full, vis = b[("condition_oracle", d)], b[("visible_condition", d)]
+        np.testing.assert_allclose(full["mu_init_m"], init[d], rtol=1e-9)
+        np.testing.assert_allclose(full["reduction"], 1 - full["mu_corr_m"] / full["mu_init_m"], rtol=1e-9)
+        assert "faint" in vis["groups"] and "los" in full["groups"]
+        assert full["reduction"] > vis["reduction"] - 0.02
+        assert full["reduction"] > 0.2  # NLOS biases of 0.3-1.3 m in P3's mix: knowing the class removes a lot

@@ -550,6 +550,69 @@ def _matrix(cfg, pipelines, feats, index, splits, offsets, progress) -> tuple[li
     return matrix, cls
 
 
+#: direct-path attenuation (dB) from which a material counts as leaving a trace in the CIR
+#: (``configs/obstacles/materials.yaml``: human / metal 35-40 dB and ``ndp`` do; drywall,
+#: concrete, wood and glass, 0.2-5 dB, hardly do) for the ``visible_condition`` bound
+VISIBLE_ATTENUATION_DB = 20.0
+
+
+def visible_conditions(conditions) -> dict[str, str]:
+    """Map each condition to itself when its material leaves a CIR trace, else to ``"faint"``.
+
+    A material is *visible* when it blocks the direct path or attenuates it by at least
+    :data:`VISIBLE_ATTENUATION_DB`; ``los`` and the materials below that are pooled in
+    ``"faint"`` (their CIRs look alike: the excess delay of a slab shifts every path).
+    Unknown conditions count as visible.
+    """
+    from ..channel.obstacles import load_materials
+
+    mats = load_materials()
+    out = {}
+    for c in conditions:
+        m = mats.get(str(c))
+        vis = str(c) != "los" and (m is None or m.blocks_direct or m.direct_attenuation_db.mean >= VISIBLE_ATTENUATION_DB)
+        out[str(c)] = str(c) if vis else "faint"
+    return out
+
+
+def _information_bounds(cfg, frames, index, splits, offsets) -> list:
+    """What a correction could reach on each device if it knew the obstruction (upper bounds).
+
+    Per split and device, the correction of a test row is the median training error (same
+    device, training locations) of the rows with the same *true* condition
+    (``condition_oracle``), or of the same ``visible_conditions`` group (``visible_condition``:
+    perfect detection of the obstructions that leave a trace in the CIR, none of the
+    others).  No model in the matrix sees the true condition, so these bound what the CIR
+    can tell about the error; a cross-device model is in addition limited by the test
+    device's own diagonal.  Reductions pool the test rows of all splits like the matrix.
+    """
+    out = []
+    for d in cfg.campaign.devices:
+        fr = frames[d]
+        cond = fr["condition"].astype(str).to_numpy()
+        vis_map = visible_conditions(sorted(set(cond)))
+        groups = {"condition_oracle": cond, "visible_condition": np.array([vis_map[c] for c in cond])}
+        err = fr["_error"].to_numpy()
+        for name, g in groups.items():
+            es, hs = [], []
+            for s in splits:
+                tr, te = _pick(index[d], s.train), _pick(index[d], s.test)
+                if te.size == 0 or tr.size == 0:
+                    continue
+                med = pd.Series(err[tr]).groupby(g[tr]).median()
+                h = pd.Series(g[te]).map(med).to_numpy(dtype=float)
+                h = np.where(np.isfinite(h), h, offsets[d])  # a condition absent from training: calibration only
+                es.append(err[te])
+                hs.append(h)
+            if es:
+                e, h = np.concatenate(es), np.concatenate(hs)
+                out.append({"bound": name, "device": d, "mu_init_m": float(np.mean(np.abs(e))),
+                            "mu_corr_m": float(np.mean(np.abs(e - h))),
+                            "reduction": float(1 - np.mean(np.abs(e - h)) / np.mean(np.abs(e))),
+                            "groups": sorted(set(g.tolist()))})
+    return out
+
+
 def _loeo(cfg, pipelines, feats, index, offsets, progress) -> list:
     from tqdm.auto import tqdm
 
@@ -835,6 +898,23 @@ def _markdown(rep: dict, devices: list) -> str:
                     vals.append("" if c is None or c["auc"] is None else f"{c['balanced_accuracy']:.2f} / {c['auc']:.2f}")
                 L.append(f"| {name} | {a} | " + " | ".join(vals) + " |")
         L.append("")
+    bounds = rep.get("information_bounds") or []
+    if bounds:
+        diag = {}
+        for c in rep["matrix"]:
+            if c["train"] == c["test"]:
+                diag[c["test"]] = max(diag.get(c["test"], -np.inf), c["reduction"])
+        b = {(x["bound"], x["device"]): x for x in bounds}
+        L += ["## What the CIR can tell: upper bounds per test device", "",
+              "Correction = the median training error of the row's *true* condition (`condition_oracle`), or of its "
+              f"group when only obstructions that leave a trace in the CIR (direct path blocked or attenuated by >= "
+              f"{VISIBLE_ATTENUATION_DB:.0f} dB) are told apart (`visible_condition`); no model sees the condition. "
+              "A model trained on another device cannot be expected to beat the test device's own best diagonal.", "",
+              "| test device | condition oracle | visible-condition oracle | best same-device model (diagonal) |", "|---|---|---|---|"]
+        for d in devices:
+            L.append(f"| {d} | {_pct(b.get(('condition_oracle', d), {}).get('reduction'))} | "
+                     f"{_pct(b.get(('visible_condition', d), {}).get('reduction'))} | {_pct(diag.get(d))} |")
+        L.append("")
     lo = rep["leave_one_environment_out"]
     if lo:
         L += ["## Leave one environment out", "",
@@ -961,6 +1041,8 @@ def _run(config_path, out_dir, *, quick: bool, progress: bool) -> dict:
     matrix, cls = _matrix(cfg, cfg.pipelines, feats, index, splits, offsets, progress)
     t_matrix = time.perf_counter() - t0
 
+    bounds = _information_bounds(cfg, frames, index, splits, offsets)
+
     t0 = time.perf_counter()
     lo_cfg = cfg.leave_one_environment_out
     loeo = _loeo(cfg, _select(cfg, lo_cfg.pipelines), feats, index, offsets, progress) if lo_cfg.enabled else []
@@ -978,7 +1060,7 @@ def _run(config_path, out_dir, *, quick: bool, progress: bool) -> dict:
 
     report = {
         "name": cfg.name, "quick": quick, "config": str(config_path),
-        "matrix": matrix, "classifiers": cls, "claims": _claims(matrix, cfg),
+        "matrix": matrix, "classifiers": cls, "claims": _claims(matrix, cfg), "information_bounds": bounds,
         "leave_one_environment_out": loeo, "leave_one_device_out": lodo, "sim_to_real": s2r,
         "campaign": {"environments": list(cfg.campaign.environments), "n_locations": len(cfg.campaign.locations),
                      "links_per_location": cfg.campaign.links_per_location, "repeats": cfg.campaign.repeats,
