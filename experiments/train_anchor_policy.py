@@ -31,8 +31,13 @@ Usage::
 
     python experiments/train_anchor_policy.py --out out/issue7 [--quick] [--env-option KEY=VALUE ...]
 
-``--env-option`` passes extra keywords to the AnchorSelection environment (e.g.
-``error_correlation_m=1.0``: range errors correlated along the tag's path).
+``--error-model fitted`` (default) draws each link's range error correlated along the
+tag's path with the decorrelation distance and white share measured on real moving-tag
+data (``configs/fitted/error_correlation.yaml``, written by
+``experiments/measure_error_correlation.py``: Hanyang 2025 dynamic, D = 3.7 m,
+w = 0.27); ``--error-model independent`` draws them independently every epoch (the
+env's default).  ``--env-option`` passes extra keywords to the AnchorSelection
+environment and overrides both (e.g. ``error_correlation_m=1.0``).
 
 ``--quick`` (the test suite): N = 8, few short episodes, two lambdas; < 90 s.
 """
@@ -58,6 +63,7 @@ from uwbml.envs.policies import (
     AllAnchors,
     GdopK,
     HindsightOracle,
+    LaggedOracle,
     NlosFilter,
     RandomK,
     StrongestK,
@@ -75,6 +81,8 @@ CONFIGS = {
                  tdoa_eval=10, tdoa_slots=200, max_iter=200),
 }
 LAM_MAIN = 0.05
+#: not heuristics: the learned policy and the two privileged references
+REFERENCES = ("oracle", "oracle_lagged", "learned")
 
 
 def anchor_env(n_anchors: int, lam: float, steps: int, env_options: dict | None = None):
@@ -93,6 +101,24 @@ def parse_env_option(text: str) -> tuple[str, object]:
     if not sep or not key.isidentifier():
         raise argparse.ArgumentTypeError(f"--env-option needs KEY=VALUE (e.g. error_correlation_m=1.0), got {text!r}")
     return key, yaml.safe_load(value)
+
+
+def error_model_options(name: str) -> dict:
+    """AnchorSelectionEnv keywords of an ``--error-model``: ``independent`` or ``fitted``."""
+    if name == "independent":
+        return {}
+    if name != "fitted":
+        raise ValueError(f"--error-model must be 'fitted' or 'independent', got {name!r}")
+    import yaml
+
+    from uwbml.paths import config_dir
+
+    path = config_dir("fitted") / "error_correlation.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing; run experiments/measure_error_correlation.py --write-config "
+                                "or pass --error-model independent")
+    raw = yaml.safe_load(path.read_text())
+    return {"error_correlation_m": float(raw["decorrelation_m"]), "error_white_share": float(raw["white_share"])}
 
 
 def fp_options(seed: int) -> dict:
@@ -140,7 +166,7 @@ def train_learned(env, seeds_train, seeds_val, cfg, rng_seed: int):
         pol.fit(np.concatenate(xs), np.concatenate(ys), sample_weight=np.concatenate(ws))
         # threshold tuned on the validation floor plans (training side)
         best = None
-        for tau in (0.3, 0.5):
+        for tau in (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7):
             pol.threshold = tau
             r = float(np.mean(rollout(env, pol, seeds_val)["reward"]))
             if best is None or r > best[1]:
@@ -183,12 +209,12 @@ def run_anchor(cfg: dict, seed: int, out: Path, log, env_options: dict | None = 
         learned, curve = train_learned(env, seeds_train, seeds_val, cfg, seed)
         curves[str(lam)] = curve
         policies = [AllAnchors(), RandomK(k=ks["random_k"], rng=seed), StrongestK(k=ks["strongest_k"]),
-                    GdopK(k=ks["gdop_k"]), NlosFilter(), HindsightOracle(), learned]
+                    GdopK(k=ks["gdop_k"]), NlosFilter(), HindsightOracle(), LaggedOracle(), learned]
         rows = []
         for p in policies:
             extra = {"k": ks[p.name]} if p.name in ks else {}
             rows.append(summary(env_id, p.name, rollout(env, p, seeds_eval), lam=lam, **extra))
-        heur = [r for r in rows if r["name"] not in ("oracle", "learned")]
+        heur = [r for r in rows if r["name"] not in REFERENCES]
         best_h = max(heur, key=lambda r: r["reward"])
         for r in rows:
             tradeoff.append({**r, "best_heuristic": r["name"] == best_h["name"]})
@@ -242,7 +268,7 @@ def run_tdoa(cfg: dict, seed: int, out: Path) -> dict:
 
 def target_check(rows: list[dict]) -> dict:
     by = {r["name"]: r for r in rows}
-    heur = [r for r in rows if r["name"] not in ("oracle", "learned")]
+    heur = [r for r in rows if r["name"] not in REFERENCES]
     best = max(heur, key=lambda r: r["reward"])
     lr, orc = by["learned"], by["oracle"]
     # rewards are negative: "beats by 10 %" = reward at least 10 % closer to zero
@@ -312,7 +338,8 @@ def markdown(rep: dict) -> str:
     t = rep["target"]
     L = ["# Issue 7: anchor selection and TDOA scheduling policies", "",
          f"Run {rep['runtime_s']} s{' (quick)' if rep['quick'] else ''}; N = {rep['anchor']['n_anchors']} anchors, "
-         f"DW1000, empirical measurement mode. Floor-plan seeds: train {rep['anchor']['seeds']['train']}, "
+         f"DW1000, empirical measurement mode, error model `{rep.get('error_model', 'independent')}` "
+         f"(env options {rep.get('env_options') or {}}). Floor-plan seeds: train {rep['anchor']['seeds']['train']}, "
          f"validation {rep['anchor']['seeds']['val']} (tuning), evaluation {rep['anchor']['seeds']['eval']} (held out).", "",
          f"## Held-out evaluation (AnchorSelection at lambda = {LAM_MAIN} /mJ; TDOA lambda = 0)", "",
          table(rep["policies"], cols), "",
@@ -337,8 +364,11 @@ def main(argv=None) -> int:
     ap.add_argument("--env-option", type=parse_env_option, action="append", default=[], metavar="KEY=VALUE",
                     help="extra AnchorSelectionEnv keyword (repeatable), e.g. error_correlation_m=1.0; "
                     "VALUE is parsed as YAML")
+    ap.add_argument("--error-model", choices=("fitted", "independent"), default="fitted",
+                    help="range errors correlated along the path as measured on Hanyang 2025 dynamic "
+                    "(configs/fitted/error_correlation.yaml; default) or independent every epoch")
     args = ap.parse_args(argv)
-    env_options = dict(args.env_option)
+    env_options = {**error_model_options(args.error_model), **dict(args.env_option)}
     t0 = time.time()
     cfg = CONFIGS["quick" if args.quick else "full"]
     args.out.mkdir(parents=True, exist_ok=True)
@@ -355,7 +385,8 @@ def main(argv=None) -> int:
         tdoa = run_tdoa(cfg, args.seed, args.out)
     log("tdoa done")
     tdoa_main = [r for r in tdoa["rows"] if r["scenario"] == "obstructed_fixed_initiator"]
-    rep = {"quick": args.quick, "seed": args.seed, "config": cfg, "lam_main": LAM_MAIN, "env_options": env_options,
+    rep = {"quick": args.quick, "seed": args.seed, "config": cfg, "lam_main": LAM_MAIN, "error_model": args.error_model,
+           "env_options": env_options,
            "policies": anchor["rows"] + tdoa_main, "tdoa_all_scenarios": tdoa["rows"],
            "tradeoff": anchor["tradeoff"], "anchor": {k: anchor[k] for k in ("seeds", "n_anchors", "policy")},
            "training_curves": {"anchor": anchor["curves"], "tdoa": tdoa["curve"]},

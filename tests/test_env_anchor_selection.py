@@ -591,3 +591,41 @@ def test_error_correlation_bad_values_raise(value):
         AnchorSelectionEnv(error_correlation_m=value)
     with pytest.raises(ValueError, match="empirical"):
         AnchorSelectionEnv(mode="cir", error_correlation_m=1.0)
+
+
+@pytest.mark.parametrize("w", [0.25, 0.6])
+def test_white_share_scales_every_lag_and_keeps_the_marginal(w):
+    """Scores ``sqrt(1-w) z_t + sqrt(w) u_t``: lag-k correlation ``(1 - w) rho^k`` (lag 1 and 5),
+    marginal still N(0, 1) (KS, alpha 1e-3).  Pooled over N (T - k) pairs the estimate's sd is
+    <= sqrt(1 / (N (T - k))) (~0.005 here); tolerance 5 of them plus the mean-removal bias."""
+    from scipy import stats
+
+    from uwbml.sim.empirical import draw_correlated_range_errors
+
+    n_t, n, rho = 400, 100, 0.9
+    cond = np.full((n_t, n), "los")  # Gaussian marginal: Pearson on raw errors is the score correlation
+    err = draw_correlated_range_errors(cond, rho, rng=21, white_share=w)
+    x = err - err.mean(axis=0)
+    for lag in (1, 5):
+        tol = 5 * np.sqrt(1 / (n * (n_t - lag))) + 2 / n_t
+        r = np.sum(x[lag:] * x[:-lag]) / np.sqrt(np.sum(x[lag:] ** 2) * np.sum(x[:-lag] ** 2))
+        assert abs(r - (1 - w) * rho**lag) < tol, (lag, r)
+    z = _scores(cond, err)
+    assert stats.kstest(z[::7, ::7].ravel(), "norm").pvalue > 1e-3
+    with pytest.raises(ValueError, match="white_share"):
+        draw_correlated_range_errors(cond[:3, :3], rho, white_share=1.0)
+
+
+def test_env_white_share_option():
+    env = _env(error_correlation_m=3.7, error_white_share=0.27)
+    check_env(env, skip_render_check=True)
+    o1, r1 = _rollout(_env(error_correlation_m=3.7, error_white_share=0.27), 5, _actions(9))
+    o2, r2 = _rollout(_env(error_correlation_m=3.7, error_white_share=0.27), 5, _actions(9))
+    np.testing.assert_array_equal(r1, r2)
+    o3, _ = _rollout(_env(error_correlation_m=3.7), 5, _actions(9))
+    assert not np.array_equal(o1, o3)
+    for bad in (-0.1, 1.0, True):
+        with pytest.raises(ValueError, match="error_white_share"):
+            AnchorSelectionEnv(error_correlation_m=1.0, error_white_share=bad)
+    with pytest.raises(ValueError, match="needs error_correlation_m"):
+        AnchorSelectionEnv(error_white_share=0.2)

@@ -202,8 +202,11 @@ def test_quick_experiment_writes_the_issue_keys(quick_report):
     keys = {"env", "name", "mean_err_m", "p95_err_m", "energy_mj_per_fix", "reward"}
     assert all(keys <= set(r) for r in rep["policies"])
     names = {(r["env"], r["name"]) for r in rep["policies"]}
-    for n in ("all", "random_k", "strongest_k", "gdop_k", "nlos_filter", "oracle", "learned"):
+    for n in ("all", "random_k", "strongest_k", "gdop_k", "nlos_filter", "oracle", "oracle_lagged", "learned"):
         assert ("uwbml/AnchorSelection-v0", n) in names
+    # the experiment's default error model: the correlation measured on Hanyang 2025 dynamic
+    assert rep["error_model"] == "fitted" and rep["env_options"]["error_correlation_m"] > 0
+    assert 0 < rep["env_options"]["error_white_share"] < 1
     for n in ("fi_fr", "fi_cr", "ci_fr", "ci_cr", "learned"):
         assert ("uwbml/TdoaScheduling-v0", n) in names
     assert len({r["lam"] for r in rep["tradeoff"]}) >= 2
@@ -232,3 +235,70 @@ def test_subset_value_policy_round_trip(tmp_path):
         np.testing.assert_array_equal(a, back.act(obs, info, env))
         assert a.sum() >= env.unwrapped.min_anchors
         obs, _, _, _, info = env.step(a)
+
+
+def test_leave_one_out_residual_isolates_a_biased_anchor():
+    """Exact ranges except anchor 3 (+1.0 m): the fix without anchor 3 is exact, so its
+    leave-one-out residual is its bias; every other anchor's fix includes the biased range,
+    which pulls it (here up to 0.51 m of residual on another anchor), but the biased anchor
+    stands out as the largest (P4's regularised GN, 8 anchors)."""
+    from uwbml.envs.imitation import leave_one_out_residuals
+
+    rng = np.random.default_rng(0)
+    anchors = np.c_[rng.uniform(0, 20, (8, 2)), rng.uniform(0.5, 3.0, 8)]
+    tag = np.array([9.0, 8.0, 1.1])
+    d = np.linalg.norm(anchors - tag, axis=1)
+    d[3] += 1.0
+    feats = {"range_m": d, "age_steps": np.zeros(8)}
+    loo = leave_one_out_residuals(feats, anchors, tag)
+    assert abs(loo[3] - 1.0) < 0.02
+    assert int(np.argmax(np.abs(loo))) == 3 and np.all(np.abs(np.delete(loo, 3)) < 0.6)
+    # stale anchors (age > 0) are measured against the last fix instead
+    feats["age_steps"] = np.r_[np.zeros(7), 3.0]
+    loo2 = leave_one_out_residuals(feats, anchors, tag)
+    np.testing.assert_allclose(loo2[7], d[7] - np.linalg.norm(anchors[7] - tag), atol=1e-12)
+
+
+def test_residual_tracker_updates_only_ranged_anchors():
+    from uwbml.envs.imitation import ResidualTracker
+
+    tr = ResidualTracker()
+    m = tr.update(np.array([1.0, 2.0, np.nan]), np.array([True, False, True]))
+    assert m[0].tolist() == [1.0, 1.0] and np.all(np.isnan(m[1])) and np.all(np.isnan(m[2]))
+    m = tr.update(np.array([3.0, 4.0, 5.0]), np.array([True, True, False]))
+    fast, slow = ResidualTracker.ALPHAS
+    np.testing.assert_allclose(m[0], [(1 - fast) * 1 + fast * 3, (1 - slow) * 1 + slow * 3])
+    np.testing.assert_allclose(m[1], [4.0, 4.0])  # first value of anchor 1
+    assert np.all(np.isnan(m[2]))
+    tr.reset()
+    assert np.all(np.isnan(tr.update(np.zeros(3), np.zeros(3, bool))))
+
+
+def test_lagged_oracle_is_the_hindsight_oracle_when_errors_do_not_change():
+    """Infinite decorrelation distance and no white share: a link's error changes only when
+    its condition does, so at every epoch whose conditions equal the previous epoch's the
+    lagged oracle scores every subset exactly as the hindsight oracle does."""
+    from uwbml.envs.policies import LaggedOracle
+
+    env = _env(error_correlation_m=float("inf"))
+    hind, lag = HindsightOracle(), LaggedOracle()
+    obs, info = env.reset(seed=4, options={"floor_plan_seed": 4})
+    u = env.unwrapped
+    same = 0
+    for _ in range(STEPS):
+        t = u._t
+        if np.array_equal(u._geom.condition[t], u._geom.condition[t - 1]):
+            _, r_h, _, _ = hind.subset_rewards(env)
+            _, r_l, _, _ = lag.subset_rewards(env)
+            np.testing.assert_allclose(r_l, r_h, rtol=0, atol=1e-9)
+            same += 1
+        obs, _, term, trunc, info = env.step(lag.act(obs, info, env))
+        if term or trunc:
+            break
+    assert same >= STEPS // 2
+    # with fresh errors every epoch the two differ
+    env2 = _env()
+    env2.reset(seed=4, options={"floor_plan_seed": 4})
+    assert not np.allclose(lag.subset_rewards(env2)[1], hind.subset_rewards(env2)[1])
+    with pytest.raises(ValueError, match="errors_m"):
+        env2.unwrapped.evaluate_subsets(np.ones((1, N), bool), errors_m=np.zeros(N - 1))

@@ -295,6 +295,13 @@ class AnchorSelectionEnv(gym.Env):
         correlation depends on how far the tag moved, not on ``rate_hz`` or the
         walking speed.  E.g. 1 m at 10 Hz and the walk's 0.6-1.4 m/s: ``rho``
         about 0.87-0.94 per epoch.
+    error_white_share : float, default 0
+        With ``error_correlation_m``: share ``w`` in [0, 1) of each epoch's latent
+        variance drawn afresh every epoch (receiver noise, fast multipath), so the
+        correlation between epochs is ``(1 - w) exp(-path / error_correlation_m)``.
+        Measured on moving-tag data (Hanyang 2025 dynamic, median of six runs:
+        ``error_correlation_m`` 3.7 m, ``w`` 0.27; ``python
+        experiments/measure_error_correlation.py``, ``configs/fitted/error_correlation.yaml``).
 
     Examples
     --------
@@ -330,6 +337,7 @@ class AnchorSelectionEnv(gym.Env):
         tag_height_m: float = 1.1,
         empirical_family: str = "burr",
         error_correlation_m: float | None = None,
+        error_white_share: float = 0.0,
     ) -> None:
         if isinstance(n_anchors, bool) or int(n_anchors) != n_anchors or not 4 <= n_anchors <= 16:
             raise ValueError(f"n_anchors must be an integer in 4..16 (the issue uses 8-16), got {n_anchors!r}")
@@ -407,6 +415,13 @@ class AnchorSelectionEnv(gym.Env):
                 )
             error_correlation_m = float(error_correlation_m)
         self.error_correlation_m = error_correlation_m
+        if isinstance(error_white_share, bool) or not (
+            isinstance(error_white_share, (int, float, np.integer, np.floating)) and 0.0 <= error_white_share < 1.0
+        ):
+            raise ValueError(f"error_white_share must be a share in [0, 1), got {error_white_share!r}")
+        if error_white_share > 0.0 and error_correlation_m is None:
+            raise ValueError("error_white_share needs error_correlation_m (with independent errors every epoch is white)")
+        self.error_white_share = float(error_white_share)
         self.min_anchors = _DIM + 1
 
         n = self.n_anchors
@@ -507,7 +522,7 @@ class AnchorSelectionEnv(gym.Env):
             err = draw_range_errors(g.condition.ravel(), rng, family=self.empirical_family).reshape(d.shape)
         else:
             err = draw_correlated_range_errors(
-                g.condition, self.error_rho(), rng, family=self.empirical_family
+                g.condition, self.error_rho(), rng, family=self.empirical_family, white_share=self.error_white_share
             )
         self._ranges = np.maximum(d + err, 0.0)
         mats = load_materials()
@@ -622,6 +637,7 @@ class AnchorSelectionEnv(gym.Env):
     def _epoch(self, used: np.ndarray, *, charge: bool) -> dict:
         t = self._t
         ranges, rx, fp, prob = self._measurement(t)
+        self._last_ranges = np.array(ranges, dtype=float)
         finite = np.isfinite(ranges)
         got = used & finite
         pos, status = _fix_single(
@@ -698,7 +714,7 @@ class AnchorSelectionEnv(gym.Env):
         return self._observation(), float(reward), bool(terminated), bool(truncated and not terminated), info
 
     # ------------------------------------------------------------------ hindsight
-    def evaluate_subsets(self, subsets) -> tuple[np.ndarray, np.ndarray]:
+    def evaluate_subsets(self, subsets, errors_m=None) -> tuple[np.ndarray, np.ndarray]:
         """Score anchor subsets on the measurements of the epoch the next ``step`` localises.
 
         Batched over subsets with :func:`uwbml.localization.localize`; a subset
@@ -709,6 +725,10 @@ class AnchorSelectionEnv(gym.Env):
         Parameters
         ----------
         subsets : array_like of bool, shape (S, N) or (N,)
+        errors_m : array_like of shape (N,), optional
+            Hypothetical range errors: score the subsets on ``true distance +
+            errors_m`` of the coming epoch instead of its drawn measurements (e.g.
+            :meth:`last_range_errors` for a lagged oracle).  NaN = no range.
 
         Returns
         -------
@@ -729,7 +749,14 @@ class AnchorSelectionEnv(gym.Env):
             if not np.all((s == 0) | (s == 1)):
                 raise ValueError("subsets must be boolean (or 0/1)")
             s = s.astype(bool)
-        ranges = self._measurement(self._t)[0]
+        if errors_m is None:
+            ranges = self._measurement(self._t)[0]
+        else:
+            e = np.asarray(errors_m, dtype=float)
+            if e.shape != (self.n_anchors,):
+                raise ValueError(f"errors_m must have shape ({self.n_anchors},), got {e.shape}")
+            true_d = np.linalg.norm(self._plan.anchor_positions_m - self._true[self._t], axis=1)
+            ranges = np.maximum(true_d + e, 0.0)
         if len(s) == 0:
             return np.zeros(0), np.zeros(0)
         sol = localize(
@@ -745,6 +772,19 @@ class AnchorSelectionEnv(gym.Env):
         est = np.where(has[:, None], sol.position, self._last_fix)
         err = np.linalg.norm(est - self._true[self._t], axis=1)
         return err, s.sum(axis=1) * self.energy_per_anchor_mj
+
+    def last_range_errors(self) -> np.ndarray:
+        """True range errors (m) of every anchor at the epoch the last ``step`` (or ``reset``) localised, (N,).
+
+        Privileged: measured minus true distance of *all* anchors, ranged or not
+        (NaN where that epoch had no range).  For reference policies only
+        (:class:`uwbml.envs.policies.LaggedOracle`); no causal policy may read it.
+        """
+        self._require_reset()
+        t = self._t - 1
+        ranges = self._measurement(t)[0] if self.mode == "empirical" else self._last_ranges
+        true_d = np.linalg.norm(self._plan.anchor_positions_m - self._true[t], axis=1)
+        return np.asarray(ranges, dtype=float) - true_d
 
     def best_subset(self) -> np.ndarray:
         """The subset with the best reward in hindsight for the next epoch, (N,) bool (N <= 12).

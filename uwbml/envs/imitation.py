@@ -42,7 +42,7 @@ from .policies import (
     top_k_mask,
 )
 
-__all__ = ["ImitationPolicy", "design_matrix", "DESIGN_COLUMNS_EXTRA"]
+__all__ = ["ImitationPolicy", "ResidualTracker", "design_matrix", "leave_one_out_residuals", "DESIGN_COLUMNS_EXTRA"]
 
 #: per-anchor columns appended to the observation features (context within the epoch)
 DESIGN_COLUMNS_EXTRA = (
@@ -52,9 +52,73 @@ DESIGN_COLUMNS_EXTRA = (
     "gdop_order",
     "dist_to_fix_rank",
     "n_low_nlos",
+    "loo_residual_m",
+    "abs_loo_residual_rank",
+    "loo_residual_ewma_fast_m",
+    "loo_residual_ewma_slow_m",
 )
 
-FORMAT_VERSION = 1
+#: 2: leave-one-out residual columns added (policies saved with version 1 have fewer columns)
+FORMAT_VERSION = 2
+
+
+class ResidualTracker:
+    """Per-anchor exponentially weighted means of the leave-one-out residual, one episode long.
+
+    Updated once per observation with the residuals of the anchors ranged in that
+    epoch (:func:`leave_one_out_residuals`); an anchor not ranged keeps its value.
+    Averaging over the epochs an anchor was ranged removes part of the error that is
+    new every epoch (the white share of the error model) and keeps the part that
+    persists along the path.  ``ALPHAS``: weight of the newest value (fast, slow).
+    """
+
+    ALPHAS = (0.5, 0.15)
+
+    def __init__(self):
+        self.reset()
+
+    def reset(self) -> None:
+        self._m: np.ndarray | None = None
+
+    def update(self, loo: np.ndarray, fresh: np.ndarray) -> np.ndarray:
+        """Fold in one epoch; returns the means, shape (N, len(ALPHAS)) (NaN: never ranged)."""
+        loo = np.asarray(loo, dtype=float)
+        fresh = np.asarray(fresh, dtype=bool) & np.isfinite(loo)
+        if self._m is None or self._m.shape[0] != loo.size:
+            self._m = np.full((loo.size, len(self.ALPHAS)), np.nan)
+        for j, a in enumerate(self.ALPHAS):
+            m = self._m[:, j]
+            new = np.where(np.isnan(m), loo, (1.0 - a) * m + a * loo)
+            self._m[:, j] = np.where(fresh, new, m)
+        return self._m.copy()
+
+
+def leave_one_out_residuals(feats: dict[str, np.ndarray], anchors: np.ndarray, last_fix: np.ndarray | None) -> np.ndarray:
+    """Each anchor's last range minus its distance to a fix made *without* it, (N,) metres.
+
+    The fix of anchor ``i`` uses the anchors ranged in the last epoch (age 0) other than
+    ``i`` (one batched :func:`uwbml.localization.localize`, P4's regularised Gauss-Newton);
+    anchors not ranged last epoch, and rows whose fix fails (fewer than 4 others), use
+    the last fix, which did not include them either.  Unlike the observation's residual,
+    which the anchor's own error partly pulls towards zero, this is a direct estimate of
+    the anchor's range error at the last epoch -- informative about the next epoch when
+    errors are correlated along the path (P4 sec. III-B uses the same idea over subsets).
+    """
+    from ..localization import localize
+
+    rng_m = _feature(feats, "range")
+    age = _feature(feats, "age")
+    n = rng_m.size
+    fresh = (age == 0) & np.isfinite(rng_m) & (rng_m > 0)
+    ref = np.repeat((anchors.mean(axis=0) if last_fix is None else np.asarray(last_fix, float))[None], n, axis=0)
+    if fresh.sum() >= 5:  # 4 others for a 3-D fix
+        mask = np.repeat(fresh[None], n, axis=0)
+        mask[np.arange(n), np.arange(n)] = False
+        rows = np.flatnonzero(fresh)
+        sol = localize(anchors, np.repeat(np.where(fresh, rng_m, np.nan)[None], rows.size, axis=0), mask[rows])
+        ok = np.all(np.isfinite(sol.position), axis=1)
+        ref[rows[ok]] = sol.position[ok]
+    return rng_m - np.linalg.norm(anchors - ref, axis=1)
 
 
 def _rank(x: np.ndarray) -> np.ndarray:
@@ -73,13 +137,16 @@ def _gdop_order(anchors: np.ndarray, pos: np.ndarray) -> np.ndarray:
     return r
 
 
-def design_matrix(obs: np.ndarray, info: dict[str, Any], env) -> np.ndarray:
+def design_matrix(obs: np.ndarray, info: dict[str, Any], env, tracker: ResidualTracker | None = None) -> np.ndarray:
     """Per-anchor design matrix, ndarray of shape (N, F + len(DESIGN_COLUMNS_EXTRA) + G).
 
     The observation's per-anchor features (``env.unwrapped.FEATURES``), context
     columns :data:`DESIGN_COLUMNS_EXTRA` (ranks within the epoch, the anchor's
-    place in the greedy-GDOP order at the last fix), and the observation's global
-    values (energy used, budget left) repeated on every row.
+    place in the greedy-GDOP order at the last fix, the leave-one-out residual and
+    its running means), and the observation's global values (energy used, budget
+    left) repeated on every row.  ``tracker``: the episode's
+    :class:`ResidualTracker`, updated here (call once per observation); without one
+    the running means are those of a new episode (= the last residual).
     """
     feats = anchor_features(obs, env)
     names = tuple(env.unwrapped.FEATURES)
@@ -95,6 +162,9 @@ def design_matrix(obs: np.ndarray, info: dict[str, Any], env) -> np.ndarray:
     if pos is None:
         pos = anchors.mean(axis=0)
     dist = np.linalg.norm(anchors - pos, axis=1)
+    loo = leave_one_out_residuals(feats, anchors, _last_fix(info, env))
+    fresh = _feature(feats, "age") == 0
+    ewma = (tracker if tracker is not None else ResidualTracker()).update(loo, fresh)
     extra = np.stack(
         [
             power - power.max(),
@@ -103,6 +173,9 @@ def design_matrix(obs: np.ndarray, info: dict[str, Any], env) -> np.ndarray:
             _gdop_order(anchors, pos),
             _rank(-dist).astype(float),
             np.full(n, float((p <= 0.5).sum())),
+            loo,
+            _rank(np.abs(loo)).astype(float),
+            *ewma.T,
         ],
         axis=1,
     )
@@ -139,6 +212,7 @@ class ImitationPolicy(Policy):
         Exactly-K size when the environment has none (free-size otherwise).
     threshold : float, default 0.5
         Free-size rule: anchors with score above it (tuned by the trainer).
+
     max_iter, learning_rate, max_leaf_nodes : HistGradientBoostingClassifier settings.
     random_state : int, default 0
 
@@ -169,6 +243,11 @@ class ImitationPolicy(Policy):
         self.max_leaf_nodes = max_leaf_nodes
         self.random_state = random_state
         self.history_: list[dict[str, Any]] = []
+        self._tracker = ResidualTracker()
+
+    def reset(self) -> None:
+        """New episode: forget the running residual means."""
+        self._tracker = ResidualTracker()
 
     # ------------------------------------------------------------------ training
     def fit(self, x: np.ndarray, y: np.ndarray, sample_weight: np.ndarray | None = None) -> ImitationPolicy:
@@ -194,10 +273,14 @@ class ImitationPolicy(Policy):
         return self
 
     def scores(self, obs, info, env) -> np.ndarray:
-        """Probability that each anchor is in the oracle's subset, ndarray of shape (N,)."""
+        """Probability that each anchor is in the oracle's subset, ndarray of shape (N,).
+
+        Updates the episode's :class:`ResidualTracker`: call once per observation
+        (``act`` does), and :meth:`reset` at the start of every episode.
+        """
         if not hasattr(self, "model_"):
             raise ValueError("ImitationPolicy is not fitted; call fit() or load() first")
-        x = design_matrix(obs, info, env)
+        x = design_matrix(obs, info, env, self._tracker)
         if x.shape[1] != self.n_features_in_:
             raise ValueError(
                 f"design matrix has {x.shape[1]} columns, the model was fitted on {self.n_features_in_}; "
@@ -282,13 +365,14 @@ def collect(
         opts = options_for_seed(seed) if options_for_seed else None
         obs, info = env.reset(seed=seed, options=opts)
         driver.reset()
+        tracker = ResidualTracker()
         for _ in range(steps):
             subsets, reward, _, _ = oracle.subset_rewards(env)
             r = np.nan_to_num(reward, nan=-np.inf)
             best = int(np.argmax(r))
             finite = r[np.isfinite(r)]
             spread = float(r[best] - np.median(finite)) if finite.size else 0.0
-            x = design_matrix(obs, info, env)
+            x = design_matrix(obs, info, env, tracker)
             xs.append(x)
             if top > 1:
                 idx = np.argsort(-r, kind="stable")[:top]

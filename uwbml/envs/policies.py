@@ -48,6 +48,7 @@ __all__ = [
     "AllAnchors",
     "GdopK",
     "HindsightOracle",
+    "LaggedOracle",
     "NlosFilter",
     "Policy",
     "RandomK",
@@ -433,6 +434,29 @@ class HindsightOracle(Policy):
         return subsets[int(np.argmax(np.nan_to_num(reward, nan=-np.inf)))].astype(np.int8)
 
 
+class LaggedOracle(HindsightOracle):
+    """Best subset for the coming epoch's geometry *if its range errors were the last epoch's*.
+
+    A reference, not a deployable policy: it reads every anchor's true range error of
+    the epoch just localised (``env.unwrapped.last_range_errors()``, ranged or not) and
+    scores all candidate subsets on the coming tag position with those errors
+    (``evaluate_subsets(..., errors_m=...)``).  It knows the past perfectly but not the
+    coming epoch's new error, so the part of the hindsight oracle's advantage it keeps is
+    the part a causal policy could at best learn from history (when errors are
+    correlated along the path); what it loses needs the future.
+    """
+
+    name = "oracle_lagged"
+
+    def subset_rewards(self, env):
+        subsets = self.subsets(env)
+        e = env.unwrapped.last_range_errors()
+        err, energy = env.unwrapped.evaluate_subsets(subsets, errors_m=e)
+        lam = float(env.unwrapped.lam if self.lam is None else self.lam)
+        reward = -np.asarray(err, float) - lam * np.asarray(energy, float)
+        return subsets, reward, np.asarray(err, float), np.asarray(energy, float)
+
+
 # ----------------------------------------------------------------------------- TDOA
 
 
@@ -480,6 +504,7 @@ ANCHOR_POLICIES = {
     "gdop_k": GdopK,
     "nlos_filter": NlosFilter,
     "oracle": HindsightOracle,
+    "oracle_lagged": LaggedOracle,
     "learned": _lazy_learned,
 }
 

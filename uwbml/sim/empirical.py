@@ -297,6 +297,7 @@ def draw_correlated_range_errors(
     *,
     family: Family = "burr",
     table: EmpiricalErrorTable | None = None,
+    white_share: float = 0.0,
 ) -> np.ndarray:
     """Range errors of links observed over epochs, correlated in time, with exact marginals.
 
@@ -310,6 +311,12 @@ def draw_correlated_range_errors(
     everywhere gives independent errors (but a different random stream from
     :func:`draw_range_errors`).
 
+    With ``white_share`` ``w > 0`` the score is ``sqrt(1 - w) z_t + sqrt(w) u_t`` (``u``
+    iid ``N(0, 1)``, new every epoch): still ``N(0, 1)``, with correlation
+    ``(1 - w) prod(rho)`` between epochs -- a nugget (receiver noise, fast multipath)
+    on top of the slowly varying part, the form
+    :func:`uwbml.evaluation.error_correlation.fit_exponential_nugget` measures.
+
     Parameters
     ----------
     condition : array_like of str, shape (T, N)
@@ -318,11 +325,16 @@ def draw_correlated_range_errors(
         Correlation of the latent between epoch ``t - 1`` and ``t``, in [0, 1]
         (``rho[0]`` is unused).
     rng : Generator, int or None
+    white_share : float in [0, 1)
+        Share of each epoch's score variance that is independent between epochs.
 
     Returns
     -------
     ndarray of float64, shape (T, N)
     """
+    w = float(white_share)
+    if not 0.0 <= w < 1.0:
+        raise ValueError(f"white_share must be in [0, 1), got {white_share!r}")
     cond = np.asarray(condition).astype(str)
     if cond.ndim != 2:
         raise ValueError(f"condition must have shape (T, N), got {cond.shape}")
@@ -337,4 +349,6 @@ def draw_correlated_range_errors(
     innov = np.sqrt(1.0 - r * r)
     for t in range(1, n_t):  # AR(1) over epochs, vectorised over links
         z[t] = r[t] * z[t - 1] + innov[t] * e[t]
+    if w > 0.0:
+        z = np.sqrt(1.0 - w) * z + np.sqrt(w) * gen.standard_normal(cond.shape)
     return range_errors_from_scores(cond, z, family=family, table=table)
