@@ -10,7 +10,9 @@ is imported).  Each env id is stepped with pre-drawn random actions (so the
 policy costs nothing), resets included (every ``episode_steps`` steps), after a
 warm-up episode that is not timed.  ``uwbml/AnchorSelection-v0`` runs with
 N = 12 anchors in the empirical measurement mode (the issue's target is
->= 2,000 steps/s); its CIR mode is timed separately on ``--cir-steps`` steps.
+>= 2,000 steps/s), also with the range errors correlated along the path
+(``anchor_selection_correlated_errors``: the draw happens at reset); its CIR mode is
+timed separately on ``--cir-steps`` steps.
 ``uwbml/TdoaScheduling-v0`` is timed when its module exists, otherwise it is
 listed under ``skipped`` with the reason.
 """
@@ -75,6 +77,11 @@ def main(argv=None) -> dict:
     res["target_steps_per_s"] = TARGET_STEPS_PER_S
     res["meets_target"] = res["steps_per_s"] >= TARGET_STEPS_PER_S
     out["env_ids"]["uwbml/AnchorSelection-v0"] = res
+    print("timing uwbml/AnchorSelection-v0 (empirical, N=12, errors correlated along the path)", file=sys.stderr)
+    out["anchor_selection_correlated_errors"] = time_env(
+        "uwbml/AnchorSelection-v0", args.steps, n_anchors=12, mode="empirical",
+        error_correlation_m=3.68, error_white_share=0.27,  # configs/fitted/error_correlation.yaml
+    )
     if args.cir_steps > 0:
         print("timing uwbml/AnchorSelection-v0 (cir, N=12)", file=sys.stderr)
         out["anchor_selection_cir_mode"] = time_env(
