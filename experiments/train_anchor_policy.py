@@ -382,10 +382,20 @@ def main(argv=None) -> int:
     ap.add_argument("--error-model", choices=("fitted", "independent"), default="fitted",
                     help="range errors correlated along the path as measured on Hanyang 2025 dynamic "
                     "(configs/fitted/error_correlation.yaml; default) or independent every epoch")
+    ap.add_argument("--n-train", type=int, default=None, help="training floor plans (default: 30 full, 4 quick); "
+                    "the validation plans follow them")
+    ap.add_argument("--dagger-iters", type=int, default=None, help="DAgger iterations (default: 3 full, 2 quick)")
     args = ap.parse_args(argv)
     env_options = {**error_model_options(args.error_model), **dict(args.env_option)}
     t0 = time.time()
-    cfg = CONFIGS["quick" if args.quick else "full"]
+    cfg = dict(CONFIGS["quick" if args.quick else "full"])
+    for key, val in (("n_train", args.n_train), ("dagger_iters", args.dagger_iters)):
+        if val is not None:
+            if val < 1:
+                ap.error(f"--{key.replace('_', '-')} must be >= 1, got {val}")
+            cfg[key] = int(val)
+    if cfg["dagger_iters"] > cfg["n_train"]:
+        ap.error(f"--dagger-iters ({cfg['dagger_iters']}) cannot exceed the training floor plans ({cfg['n_train']})")
     args.out.mkdir(parents=True, exist_ok=True)
 
     def log(msg):

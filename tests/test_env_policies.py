@@ -302,3 +302,19 @@ def test_lagged_oracle_is_the_hindsight_oracle_when_errors_do_not_change():
     assert not np.allclose(lag.subset_rewards(env2)[1], hind.subset_rewards(env2)[1])
     with pytest.raises(ValueError, match="errors_m"):
         env2.unwrapped.evaluate_subsets(np.ones((1, N), bool), errors_m=np.zeros(N - 1))
+
+
+@pytest.mark.parametrize("extra,message", [(["--n-train", "0"], "--n-train must be >= 1"),
+                                           (["--n-train", "2", "--dagger-iters", "3"], "cannot exceed"),
+                                           (["--error-model", "bogus"], "invalid choice")])
+def test_experiment_rejects_bad_options(tmp_path, capsys, extra, message):
+    argv = sys.argv
+    sys.argv = ["train_anchor_policy.py", "--out", str(tmp_path), "--quick", *extra]
+    try:
+        with pytest.raises(SystemExit) as ex:
+            runpy.run_path(str(repo_root() / "experiments" / "train_anchor_policy.py"), run_name="__main__")
+    finally:
+        sys.argv = argv
+    assert ex.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "report.json").exists()
