@@ -13,8 +13,7 @@ AnchorSelection-v0 (free-size action, DW1000 energy per exchange)
 3. ``learned`` = :class:`uwbml.envs.imitation.ImitationPolicy`: DAgger on the
    training floor plans, iteration 0 driven by the oracle, later ones by the
    learner, every visited state labelled with the oracle's subset; one scorer per
-   lambda of the grid, and at each lambda the scorer with the best reward on the
-   validation floor plans (``trained_at_lam`` in the report).
+   lambda of the grid.
 4. Trade-off curve: the whole procedure for every lambda of the grid; the
    ``policies`` table is at ``lam_main``.
 
@@ -214,19 +213,12 @@ def run_anchor(cfg: dict, seed: int, out: Path, log, env_options: dict | None = 
         ks = {name: tune_k(env, make, cfg["k_grid"], seeds_val, n) for name, make in
               (("random_k", lambda k: RandomK(k=k, rng=seed)), ("strongest_k", lambda k: StrongestK(k=k)),
                ("gdop_k", lambda k: GdopK(k=k)))}
-        # model selection on the validation floor plans (training side): the scorer of the lambda
-        # grid with the best validation reward at this lambda (a scorer trained for a nearby
-        # lambda may trade better than this lambda's own DAgger run)
-        val = {lam2: float(np.mean(rollout(env, pol, seeds_val)["reward"])) for lam2, pol in trained.items()}
-        chosen = max(val, key=val.get)
-        learned = trained[chosen]
+        learned = trained[lam]
         policies = [AllAnchors(), RandomK(k=ks["random_k"], rng=seed), StrongestK(k=ks["strongest_k"]),
                     GdopK(k=ks["gdop_k"]), NlosFilter(), HindsightOracle(), LaggedOracle(), learned]
         rows = []
         for p in policies:
             extra = {"k": ks[p.name]} if p.name in ks else {}
-            if p is learned:
-                extra = {"trained_at_lam": chosen, "validation_reward_by_trained_lam": val}
             rows.append(summary(env_id, p.name, rollout(env, p, seeds_eval), lam=lam, **extra))
         heur = [r for r in rows if r["name"] not in REFERENCES]
         best_h = max(heur, key=lambda r: r["reward"])
@@ -348,8 +340,7 @@ def markdown(rep: dict) -> str:
             ("mean err (m)", lambda r: f"{r['mean_err_m']:.3f}"), ("P95 err (m)", lambda r: f"{r['p95_err_m']:.3f}"),
             ("energy/fix (mJ)", lambda r: f"{r['energy_mj_per_fix']:.3f}"), ("reward", lambda r: f"{r['reward']:.4f}"),
             ("anchors/fix", lambda r: f"{r['anchors_per_fix']:.2f}"),
-            ("note", lambda r: (f"K={r['k']}" if "k" in r else "") + r.get("scenario", "")
-             + (f"scorer trained at lambda {r['trained_at_lam']}" if "trained_at_lam" in r else ""))]
+            ("note", lambda r: (f"K={r['k']}" if "k" in r else "") + r.get("scenario", ""))]
     t = rep["target"]
     L = ["# Issue 7: anchor selection and TDOA scheduling policies", "",
          f"Run {rep['runtime_s']} s{' (quick)' if rep['quick'] else ''}; N = {rep['anchor']['n_anchors']} anchors, "
