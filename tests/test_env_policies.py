@@ -183,17 +183,22 @@ def test_ppo_runs_on_the_env():
     assert env.action_space.contains(a)
 
 
-@pytest.fixture(scope="module")
-def quick_report(tmp_path_factory):
-    out = tmp_path_factory.mktemp("issue7")
+def _run_experiment(out, *extra) -> int:
+    """Exit code of ``experiments/train_anchor_policy.py --out OUT --quick EXTRA...`` run as a script."""
     argv = sys.argv
-    sys.argv = ["train_anchor_policy.py", "--out", str(out), "--quick"]
+    sys.argv = ["train_anchor_policy.py", "--out", str(out), "--quick", *extra]
     try:
         with pytest.raises(SystemExit) as ex:
             runpy.run_path(str(repo_root() / "experiments" / "train_anchor_policy.py"), run_name="__main__")
     finally:
         sys.argv = argv
-    assert ex.value.code == 0
+    return ex.value.code
+
+
+@pytest.fixture(scope="module")
+def quick_report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("issue7")
+    assert _run_experiment(out) == 0
     return out, json.loads((out / "report.json").read_text())
 
 
@@ -308,13 +313,6 @@ def test_lagged_oracle_is_the_hindsight_oracle_when_errors_do_not_change():
                                            (["--n-train", "2", "--dagger-iters", "3"], "cannot exceed"),
                                            (["--error-model", "bogus"], "invalid choice")])
 def test_experiment_rejects_bad_options(tmp_path, capsys, extra, message):
-    argv = sys.argv
-    sys.argv = ["train_anchor_policy.py", "--out", str(tmp_path), "--quick", *extra]
-    try:
-        with pytest.raises(SystemExit) as ex:
-            runpy.run_path(str(repo_root() / "experiments" / "train_anchor_policy.py"), run_name="__main__")
-    finally:
-        sys.argv = argv
-    assert ex.value.code == 2
+    assert _run_experiment(tmp_path, *extra) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "report.json").exists()
