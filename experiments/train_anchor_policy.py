@@ -201,19 +201,13 @@ def run_anchor(cfg: dict, seed: int, out: Path, log, env_options: dict | None = 
     env_id = "uwbml/AnchorSelection-v0"
     lams = sorted(set(cfg["lams"]) | {LAM_MAIN})
     tradeoff, curves, main_rows, policy_saved = [], {}, [], None
-    envs = {lam: anchor_env(n, lam, cfg["steps"], env_options) for lam in lams}
-    trained = {}
-    for lam in lams:  # one DAgger scorer per lambda
-        t0 = time.time()
-        trained[lam], curves[str(lam)] = train_learned(envs[lam], seeds_train, seeds_val, cfg, seed)
-        log(f"lam={lam}: learned policy trained ({time.time() - t0:.0f} s)")
     for lam in lams:
         t0 = time.time()
-        env = envs[lam]
+        env = anchor_env(n, lam, cfg["steps"], env_options)
         ks = {name: tune_k(env, make, cfg["k_grid"], seeds_val, n) for name, make in
               (("random_k", lambda k: RandomK(k=k, rng=seed)), ("strongest_k", lambda k: StrongestK(k=k)),
                ("gdop_k", lambda k: GdopK(k=k)))}
-        learned = trained[lam]
+        learned, curves[str(lam)] = train_learned(env, seeds_train, seeds_val, cfg, seed)  # one scorer per lambda
         policies = [AllAnchors(), RandomK(k=ks["random_k"], rng=seed), StrongestK(k=ks["strongest_k"]),
                     GdopK(k=ks["gdop_k"]), NlosFilter(), HindsightOracle(), LaggedOracle(), learned]
         rows = []

@@ -781,10 +781,8 @@ class AnchorSelectionEnv(gym.Env):
         (:class:`uwbml.envs.policies.LaggedOracle`); no causal policy may read it.
         """
         self._require_reset()
-        t = self._t - 1
-        ranges = self._measurement(t)[0] if self.mode == "empirical" else self._last_ranges
-        true_d = np.linalg.norm(self._plan.anchor_positions_m - self._true[t], axis=1)
-        return np.asarray(ranges, dtype=float) - true_d
+        true_d = np.linalg.norm(self._plan.anchor_positions_m - self._true[self._t - 1], axis=1)
+        return self._last_ranges - true_d
 
     def best_subset(self) -> np.ndarray:
         """The subset with the best reward in hindsight for the next epoch, (N,) bool (N <= 12).

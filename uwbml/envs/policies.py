@@ -421,10 +421,14 @@ class HindsightOracle(Policy):
             self._cache[key] = candidate_subsets(*key)
         return self._cache[key]
 
+    def range_errors(self, env) -> np.ndarray | None:
+        """Range errors to score the subsets with (None: the coming epoch's own measurements)."""
+        return None
+
     def subset_rewards(self, env) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(subsets, rewards, errors_m, energy_mj)`` of every candidate subset."""
         subsets = self.subsets(env)
-        err, energy = env.unwrapped.evaluate_subsets(subsets)
+        err, energy = env.unwrapped.evaluate_subsets(subsets, errors_m=self.range_errors(env))
         lam = float(env.unwrapped.lam if self.lam is None else self.lam)
         reward = -np.asarray(err, float) - lam * np.asarray(energy, float)
         return subsets, reward, np.asarray(err, float), np.asarray(energy, float)
@@ -448,13 +452,8 @@ class LaggedOracle(HindsightOracle):
 
     name = "oracle_lagged"
 
-    def subset_rewards(self, env):
-        subsets = self.subsets(env)
-        e = env.unwrapped.last_range_errors()
-        err, energy = env.unwrapped.evaluate_subsets(subsets, errors_m=e)
-        lam = float(env.unwrapped.lam if self.lam is None else self.lam)
-        reward = -np.asarray(err, float) - lam * np.asarray(energy, float)
-        return subsets, reward, np.asarray(err, float), np.asarray(energy, float)
+    def range_errors(self, env) -> np.ndarray:
+        return env.unwrapped.last_range_errors()
 
 
 # ----------------------------------------------------------------------------- TDOA

@@ -182,9 +182,11 @@ def measure_error_correlation(frame: pd.DataFrame, **kw) -> dict:
         where a session has too few populated bins), ``median_session`` (median D and
         w over the sessions that fitted).
     """
+    from ..errors import DataValidationError
+
+    if "session" not in frame.columns:
+        raise DataValidationError("measure_error_correlation needs column 'session' (one recording per session)")
     fit_kw = {k: kw.pop(k) for k in ("min_path_m", "max_path_m") if k in kw}
-    pooled = correlation_by_path_length(frame, **kw)
-    pooled["fit"] = fit_exponential_nugget(pooled["centre_m"], pooled["correlation"], pooled["pairs"], **fit_kw)
     sessions = {}
     for sess, g in frame.groupby("session", sort=True):
         b = correlation_by_path_length(g, **kw)
@@ -193,6 +195,19 @@ def measure_error_correlation(frame: pd.DataFrame, **kw) -> dict:
         except (ValueError, RuntimeError) as exc:
             b["fit"] = {"status": "failed", "reason": str(exc)}
         sessions[str(sess)] = b
+    if not sessions:
+        raise DataValidationError("measure_error_correlation got no rows")
+    # pooled: links never span sessions, so the pooled bins are the sums of the sessions' bins
+    first = next(iter(sessions.values()))
+    counts = np.sum([b["pairs"] for b in sessions.values()], axis=0)
+    sums = np.sum([np.nan_to_num(np.asarray(b["correlation"], float)) * np.asarray(b["pairs"]) for b in sessions.values()], axis=0)
+    pooled = {"bins_m": first["bins_m"], "centre_m": first["centre_m"],
+              "correlation": np.where(counts > 0, sums / np.maximum(counts, 1), np.nan).tolist(),
+              "pairs": counts.astype(int).tolist(),
+              **{k: int(sum(b[k] for b in sessions.values())) for k in ("n_links", "n_rows", "n_dropped_nonfinite",
+                                                                       "n_dropped_outliers")},
+              "skipped_links": [x for b in sessions.values() for x in b["skipped_links"]]}
+    pooled["fit"] = fit_exponential_nugget(pooled["centre_m"], pooled["correlation"], pooled["pairs"], **fit_kw)
     ok = [b["fit"] for b in sessions.values() if "decorrelation_m" in b["fit"]]
     med = ({"decorrelation_m": float(np.median([f["decorrelation_m"] for f in ok])),
             "white_share": float(np.median([f["white_share"] for f in ok])), "n_sessions": len(ok)} if ok else None)
