@@ -3,7 +3,7 @@
 Frames: 4 anchors, 5 sessions x 40 tag positions x 4 anchors = 800 rows,
 Gaussian noise sigma = 2 cm, fixed seeds.  The diagnosis is not told which
 effect was injected; it must name it (or its covariate) in the first step and
-bring the out-of-sample RMSE to within 1.2x the noise floor (library effects).
+bring the out-of-sample RMSE to within 1.2x the noise (library effects).
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ from uwbml.diagnosis import diagnose, write_diagnosis_report
 NOISE = 0.02
 ANCHORS = {"A0": (0.0, 0.0, 2.0), "A1": (12.0, 0.0, 1.5), "A2": (12.0, 12.0, 2.5), "A3": (0.0, 12.0, 1.8)}
 KEYS = {"n_rows", "target", "baseline", "steps", "final", "remaining_structure", "excluded_rows", "model_effects"}
-STEP_KEYS = {"effect", "covariates", "params", "explained", "rmse_m", "mae_m", "p95_abs_m"}
+STEP_KEYS = {"effect", "mechanism", "scope", "covariates", "params", "explained", "alternatives", "rmse_m", "mae_m",
+             "p95_abs_m"}
 
 
 def frame(seed: int = 0, n_sessions: int = 5, n_tags: int = 40, anchors=ANCHORS) -> pd.DataFrame:
@@ -50,12 +51,14 @@ def inject(df: pd.DataFrame, offset) -> pd.DataFrame:
     return df
 
 
-def check_library(rep: dict, names: set[str], effects: set[str]) -> dict:
+def check_library(rep: dict, mechanism: str, scope: str | None = None) -> dict:
     assert KEYS <= set(rep)
     first = rep["steps"][0]
     assert STEP_KEYS <= set(first)
-    assert first["explained"] == "library"
-    assert first["effect"] in effects or names & {first["top_covariate"], *first["covariates"]}, first
+    assert first["explained"] == "library", first
+    assert first["mechanism"] == mechanism, first
+    if scope is not None:
+        assert first["scope"] == scope, first
     assert rep["final"]["rmse_m"] <= 1.2 * NOISE < rep["baseline"]["rmse_m"]
     json.dumps({k: v for k, v in rep.items() if not k.startswith("_")})
     return first
@@ -65,26 +68,26 @@ def test_per_anchor_offset():
     df = frame(0)
     inj = {"A0": 0.10, "A1": -0.05, "A2": 0.20, "A3": 0.0}
     rep = diagnose(inject(df, df.anchor_id.map(inj)))
-    first = check_library(rep, {"anchor_id"}, set())
-    assert (first["effect"], first["covariates"]) == ("constant_offset", ["anchor_id"])
+    first = check_library(rep, "offset", "anchor_id")
+    assert first["covariates"] == ["anchor_id"]
     me = rep["model_effects"][0]
-    assert me["name"] == "constant_offset"
-    assert me["params"]["offset_m"] + me["params"]["per_anchor_m"]["A2"] == pytest.approx(0.2, abs=0.01)
+    assert me["name"] == "scoped_bias" and me["params"]["scope"] == "anchor_id"
+    # 200 rows per anchor at 2 cm noise: the offset is known to 1.4 mm; 1 cm is 7 standard errors
+    assert me["params"]["coefficients"]["A2"][0] == pytest.approx(0.2, abs=0.01)
 
 
 def test_level_dependent_bias():
     df = frame(1)
     bias = 0.25 * np.clip((df.rx_power_dbm.to_numpy() + 85.0) / 15.0, 0, 1) ** 2
     rep = diagnose(inject(df, bias))
-    first = check_library(rep, {"rx_power_dbm"}, {"level_bias"})
-    assert first["effect"] == "level_bias"
+    check_library(rep, "level", "global")
 
 
 def test_linear_time_drift():
     df = frame(2)
     rep = diagnose(inject(df, 0.05 + 0.001 * (df.time_s.to_numpy() % 1000.0)))
-    first = check_library(rep, {"time_s"}, {"time_drift"})
-    assert first["effect"] == "time_drift"
+    first = check_library(rep, "drift")
+    assert first["covariates"][0] in ("time_s", "time_in_session_s")
 
 
 def test_mislocated_anchor():
@@ -93,7 +96,7 @@ def test_mislocated_anchor():
     ta = np.array([true[a] for a in df.anchor_id])
     d_true = np.sqrt((df.tag_x_m - ta[:, 0]) ** 2 + (df.tag_y_m - ta[:, 1]) ** 2 + (df.tag_z_m - ta[:, 2]) ** 2)
     rep = diagnose(inject(df, d_true - df.true_distance_m))
-    check_library(rep, {"anchor_id", "azimuth_deg"}, {"anchor_position"})
+    check_library(rep, "anchor_position", "anchor_id")
 
 
 def test_ground_two_ray_height_dependence():
@@ -122,7 +125,7 @@ def test_ground_two_ray_height_dependence():
     df["measured_distance_m"] = df.true_distance_m + off + g.normal(0, noise, len(df))
     rep = diagnose(df)
     first = rep["steps"][0]
-    assert first["effect"] == "ground_two_ray" and first["explained"] == "library"
+    assert first["mechanism"] == "two_ray" and first["explained"] == "library", first
     assert first["params"]["reflection_coefficient"] == pytest.approx(-0.9, abs=0.25)
     assert rep["final"]["rmse_m"] <= 1.2 * noise < rep["baseline"]["rmse_m"]
     assert rep["model_effects"][0]["name"] == "ground_two_ray"
@@ -132,10 +135,13 @@ def test_effect_outside_library_flagged_unexplained():
     df = frame(4)
     rep = diagnose(inject(df, 0.15 * np.sin(df.humidity_pct.to_numpy() / 4.0)))
     first = rep["steps"][0]
+    # the humidity is a column the simulator cannot produce: a curve of it reproduces the data
+    # but names no mechanism
     assert first["explained"] == "unexplained" and first["covariates"] == ["humidity_pct"]
     me = rep["model_effects"][0]
-    assert me["name"] == "tabulated_bias" and me["params"]["covariate"] == "humidity_pct"
-    assert rep["final"]["rmse_m"] < 0.7 * rep["baseline"]["rmse_m"]
+    assert me["name"] == "scoped_bias" and me["params"]["mechanism"] == "smooth"
+    assert me["params"]["covariate"] == "humidity_pct"
+    assert rep["final"]["rmse_m"] <= 1.3 * NOISE < rep["baseline"]["rmse_m"]
 
 
 def test_rows_without_truth_excluded_and_counted():
@@ -169,7 +175,10 @@ def test_report_writer_and_cli_round_trip(tmp_path, capsys):
     assert main(["diagnose", str(path), "--out", str(tmp_path / "rep"), "--max-steps", "2"]) == 0
     rep = json.loads((tmp_path / "rep" / "report.json").read_text())
     assert KEYS <= set(rep) and rep["target"] == "range_error_m"
-    assert {"rmse_m", "mae_m", "p95_abs_m"} == set(rep["baseline"]) == set(rep["final"])
+    assert {"rmse_m", "mae_m", "p95_abs_m"} == set(rep["baseline"]) == set(rep["final"]) - {"ratio_to_noise"}
+    assert rep["verdict"] in ("closed", "open") and rep["noise_floor_m"] > 0
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert md.splitlines()[2].startswith(f"**Verdict: {rep['verdict'].upper()}**")
     assert all(STEP_KEYS <= set(s) for s in rep["steps"]) and rep["steps"]
     assert all({"covariate", "score"} <= set(r) for r in rep["remaining_structure"])
     assert (tmp_path / "rep" / "report.md").read_text().startswith("# Diagnosis report")

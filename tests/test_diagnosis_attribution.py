@@ -1,4 +1,4 @@
-"""fit_best_effect: the library effect behind an injected residual structure.
+"""fit_best_effect: the hypothesis (mechanism x scope) behind an injected residual structure.
 
 Synthetic frames: 4 anchors (heights 1.5-2.5 m), 5 sessions x 40 tag positions
 x 4 anchors = 800 rows, Gaussian noise sigma = 2 cm, fixed seeds.  Tolerances:
@@ -54,9 +54,9 @@ def test_per_anchor_offset_recovered():
     inj = {"A0": 0.10, "A1": -0.05, "A2": 0.20, "A3": 0.0}
     fit = fit_best_effect(with_effect(df, df.anchor_id.map(inj).to_numpy()), top_covariates=["anchor_id"])
     assert isinstance(fit, EffectFit)
-    assert (fit.effect, fit.covariates, fit.explained) == ("constant_offset", ["anchor_id"], "library")
+    assert (fit.mechanism, fit.scope, fit.covariates, fit.explained) == ("offset", "anchor_id", ["anchor_id"], "library")
     for a, v in inj.items():
-        assert abs(fit.params["offsets"][a] - v) < 0.01
+        assert abs(fit.params["levels"][a][0] - v) < 0.01
     json.dumps(fit.params)
     assert fit.cv_rmse_m < 1.2 * NOISE < fit.baseline_cv_rmse_m
 
@@ -65,7 +65,7 @@ def test_level_bias_chosen():
     df = frame(1)
     bias = 0.25 * np.clip((df.rx_power_dbm.to_numpy() + 85.0) / 15.0, 0, 1) ** 2
     fit = fit_best_effect(with_effect(df, bias), top_covariates=["rx_power_dbm"])
-    assert fit.effect == "level_bias" and fit.explained == "library"
+    assert (fit.mechanism, fit.scope, fit.explained) == ("level", "global", "library")
     assert fit.cv_rmse_m < 1.3 * NOISE
 
 
@@ -73,8 +73,8 @@ def test_time_drift_chosen():
     df = frame(2)
     t = df.time_s.to_numpy() % 1000.0
     fit = fit_best_effect(with_effect(df, 0.05 + 0.001 * t), top_covariates=["time_s"])
-    assert fit.effect == "time_drift" and fit.explained == "library"
-    assert fit.params["b_m_per_s"] == pytest.approx(0.001, abs=1e-4)
+    assert (fit.mechanism, fit.explained) == ("drift", "library")
+    assert fit.params["default"][1] == pytest.approx(0.001, abs=1e-4)
 
 
 def test_mislocated_anchor_chosen():
@@ -87,30 +87,41 @@ def test_mislocated_anchor_chosen():
     off = np.zeros(len(df))
     off[m.to_numpy()] = np.linalg.norm(tg - ax, axis=1) - df.loc[m, "true_distance_m"].to_numpy()
     fit = fit_best_effect(with_effect(df, off), top_covariates=["azimuth_deg"])
-    assert fit.effect == "anchor_position" and fit.explained == "library"
+    assert (fit.mechanism, fit.explained) == ("anchor_position", "library")
     assert np.allclose(fit.params["deltas_m"]["A2"], delta, atol=0.05)
 
 
 def test_nlos_bias_chosen():
     df = frame(4)
     fit = fit_best_effect(with_effect(df, np.where(df.condition == "nlos", 0.3, 0.0)), top_covariates=["condition"])
-    assert fit.effect == "nlos_bias" and fit.explained == "library"
-    assert fit.params["offsets"]["nlos"] - fit.params["offsets"]["los"] == pytest.approx(0.3, abs=0.01)
+    assert (fit.mechanism, fit.scope, fit.explained) == ("offset", "condition", "library")
+    lv = fit.params["levels"]
+    assert lv["nlos"][0] - lv["los"][0] == pytest.approx(0.3, abs=0.01)
 
 
-def test_effect_outside_library_is_unexplained_and_predict_helps():
+def test_effect_of_a_measured_only_column_is_unexplained_and_predict_helps():
     df = frame(5, n_sessions=6)
-    # sin(3 * azimuth) is not outside the library here: each anchor sees one quadrant,
-    # where it is close to linear in the direction u and an anchor position error fits
-    # it.  A ripple in the tag's x position, common to all anchors, is outside it.
-    df = with_effect(df, 0.15 * np.sin(2 * np.pi * df.tag_x_m.to_numpy() / 4.0))
+    df["humidity_pct"] = np.random.default_rng(1).uniform(20, 80, len(df))
+    df = with_effect(df, 0.15 * np.sin(df.humidity_pct.to_numpy() / 4.0))
     train, test = df[df.session != "s5"], df[df.session == "s5"]
-    fit = fit_best_effect(train, rng=0)  # top covariate from rank_covariates
-    assert fit.explained == "unexplained" and fit.effect == "flexible:tag_x_m"
+    fit = fit_best_effect(train, rng=0)  # candidate curves from the structure search
+    # a curve in a column the simulator cannot produce reproduces the data but names no mechanism
+    assert (fit.mechanism, fit.covariates, fit.explained) == ("smooth", ["humidity_pct"], "unexplained")
     assert fit.cv_rmse_m < 0.6 * fit.baseline_cv_rmse_m
     err = (test.measured_distance_m - test.true_distance_m).to_numpy()
     after = err - fit.predict(test)
     assert np.sqrt(np.mean(after**2)) < 0.6 * np.sqrt(np.mean(err**2))
+
+
+def test_ripple_over_the_tag_position_is_a_position_curve():
+    df = frame(5, n_sessions=6)
+    # a ripple in the tag's x position, common to all anchors: a curve of the tag position
+    # (a function the simulator can evaluate for any link), 1-D or over the floor
+    df = with_effect(df, 0.15 * np.sin(2 * np.pi * df.tag_x_m.to_numpy() / 4.0))
+    fit = fit_best_effect(df, rng=0)
+    assert fit.explained == "library" and fit.mechanism in ("smooth", "spatial")
+    assert "tag_x_m" in fit.covariates
+    assert fit.cv_rmse_m < 0.6 * fit.baseline_cv_rmse_m
 
 
 def test_library_predict_on_held_out_rows():

@@ -84,7 +84,9 @@ def two_effects(seed=0) -> pd.DataFrame:
 def test_loop_residual_comes_from_the_written_config_and_converges(tmp_path):
     df = two_effects()
     rep = diagnose(df)
-    assert [s["effect"] for s in rep["steps"]][:2] in (["constant_offset", "level_bias"], ["level_bias", "constant_offset"])
+    # two effects at once: two steps, each the right mechanism and scope (not one per-anchor level curve)
+    got = [(s["mechanism"], s["scope"], s["explained"]) for s in rep["steps"]][:2]
+    assert sorted(got) == [("level", "global", "library"), ("offset", "anchor_id", "library")], got
     assert all(s["config_vs_fit_max_abs_m"] < 1e-9 for s in rep["steps"])
     write_diagnosis_report(rep, tmp_path)
     model = load_range_model(tmp_path / "model.yaml")
@@ -106,7 +108,7 @@ def test_model_option_declares_part_of_the_truth(tmp_path):
         {"name": "constant_offset", "params": {"per_anchor_m": {"A0": 0.10, "A1": -0.05, "A2": 0.20, "A3": 0.0}}}]}))
     rep = diagnose(df, model=load_range_model(cfg))
     assert rep["baseline"]["rmse_m"] < rep["geometry_only"]["rmse_m"]
-    assert rep["steps"][0]["effect"] == "level_bias"
+    assert (rep["steps"][0]["mechanism"], rep["steps"][0]["scope"]) == ("level", "global")
     assert rep["final"]["rmse_m"] <= 1.2 * NOISE
     assert rep["model_effects"][0]["name"] == "constant_offset" and len(rep["model_effects"]) == len(rep["steps"]) + 1
 
@@ -116,7 +118,7 @@ def test_model_option_declares_part_of_the_truth(tmp_path):
     write_parquet(data, tmp_path / "d.parquet")
     assert main(["diagnose", str(tmp_path / "d.parquet"), "--out", str(tmp_path / "rep"), "--model", str(cfg)]) == 0
     out = json.loads((tmp_path / "rep" / "report.json").read_text())
-    assert out["steps"][0]["effect"] == "level_bias"
+    assert out["steps"][0]["effect"] == "level(rx_power_dbm)@global"
     bad = tmp_path / "bad.yaml"
     bad.write_text("effects:\n  - {name: constnt_offset}\n")
     assert main(["diagnose", str(tmp_path / "d.parquet"), "--out", str(tmp_path / "r2"), "--model", str(bad)]) == 2
@@ -137,10 +139,11 @@ def test_written_model_runs_in_the_simulator(tmp_path):
     # (the level curve sees the simulator's own per-direction received power, so it is not compared)
     for e in model.effects:
         assert f"truth_{e.get('label') or e['name']}_m" in table.columns
-    co = next(e for e in model.effects if e["name"] == "constant_offset")["params"]
-    expect = co["offset_m"] + table["anchor_id"].map(co["per_anchor_m"]).to_numpy(float)
-    col = next(f"truth_{e.get('label') or e['name']}_m" for e in model.effects if e["name"] == "constant_offset")
-    np.testing.assert_allclose(table[col].to_numpy(float), expect, atol=1e-12)
+    sb = next(e for e in model.effects if e["name"] == "scoped_bias" and e["params"]["mechanism"] == "offset")
+    co = sb["params"]
+    expect = table["anchor_id"].map({k: v[0] for k, v in co["coefficients"].items()}).fillna(co["default"][0])
+    col = f"truth_{sb.get('label') or sb['name']}_m"
+    np.testing.assert_allclose(table[col].to_numpy(float), expect.to_numpy(float), atol=1e-12)
 
 
 def test_range_model_rejects_bad_effects(tmp_path):
@@ -180,8 +183,8 @@ def test_simulator_as_the_model_leaves_only_the_undeclared_effect():
     geo_only = diagnose(df, max_steps=0)
     assert rep["baseline"]["rmse_m"] < geo_only["baseline"]["rmse_m"]  # the NLOS bias is in the model
     first = rep["steps"][0]
-    assert (first["effect"], first["covariates"]) == ("constant_offset", ["anchor_id"])
+    assert (first["mechanism"], first["scope"], first["covariates"]) == ("offset", "anchor_id", ["anchor_id"])
     p = first["model_effect"]["params"]
-    got = {a: p["offset_m"] + p["per_anchor_m"][a] for a in inj}
+    got = {a: p["coefficients"][a][0] for a in inj}
     # 3 draws x 48 geometries per anchor; the sim's own per-geometry spread (a few cm) bounds this
     assert all(abs(got[a] - inj[a]) < 0.05 for a in inj), got

@@ -179,3 +179,56 @@ def test_kolakowski2018_smoke():
     assert out["explains"].iloc[0]
     # the DW1000 logs carry copies of the measured range; they must not be candidates
     assert {"diag.Dist", "diag.DistScal", "diag.ToF"} <= set(out.attrs["excluded"])
+
+
+# ---- structure beyond one covariate (issue 13, item 1) ----------------------------------
+
+
+def _walk_frame(seed: int = 3):
+    """A tag walking through a 15 x 12 m room, 4 anchors, 4 sessions: see test_diagnosis_hypotheses."""
+    from test_diagnosis_hypotheses import walk
+
+    return walk(seed, n_epochs=400, sessions=4)
+
+
+def _ranked(df, offset):
+    from uwbml.diagnosis import rank_structure
+
+    return rank_structure(df.assign(measured_distance_m=df.measured_distance_m + offset), groups=None, rng=0,
+                          n_permutations=20).set_index(["structure", "covariate", "by"])
+
+
+def test_interaction_only_effect_ranks_above_noise():
+    df = _walk_frame()
+    # per-anchor range scale with opposite signs, about each anchor's mean distance: neither the
+    # anchor alone (mean 0 per anchor) nor the distance alone (opposite trends) explains it
+    k = df.anchor_id.map({"A0": 0.02, "A1": -0.02, "A2": 0.02, "A3": -0.02}).to_numpy()
+    d = df.true_distance_m.to_numpy()
+    r = _ranked(df, k * (d - df.groupby("anchor_id").true_distance_m.transform("mean").to_numpy()))
+    inter = r.loc[("interaction", "true_distance_m", "anchor_id")]
+    assert inter["explains"] and inter["r2_oos"] > 0.3
+    assert inter["gain_over_parts"] > 0.2
+    assert r.loc[("covariate", "true_distance_m", ""), "r2_oos"] < inter["r2_oos"] - 0.2
+    # nothing explains on pure noise (20 permutations: a null row passes its 95th percentile with
+    # probability ~5 %, and must also beat its parts)
+    null = _ranked(df, 0.0)
+    assert not null[null["explains"]].index.get_level_values(0).isin(["interaction", "spatial"]).any()
+
+
+def test_spatial_and_change_point_structure():
+    df = _walk_frame(4)
+    # tag positions spread over the room (a walk visits a region at a few times only, which a
+    # change point in time then explains as well)
+    g = np.random.default_rng(5)
+    m = len(df) // 4
+    df = df.assign(tag_x_m=np.repeat(g.uniform(0.5, 14.5, m), 4), tag_y_m=np.repeat(g.uniform(0.5, 11.5, m), 4))
+    disc = ((df.tag_x_m - 5) ** 2 + (df.tag_y_m - 4) ** 2 < 4.0).to_numpy()
+    assert 0.05 < disc.mean() < 0.5
+    r = _ranked(df, np.where(disc, 0.1, 0.0))
+    sp = r.loc[("spatial", "tag_x_m,tag_y_m", "")]
+    assert sp["explains"] and sp["r2_oos"] > 0.3 and sp["gain_over_parts"] > 0.05
+    # one anchor's delay changes 20 s into every session: a change point per anchor in session time
+    t_in = df.time_s.to_numpy() % 1000.0
+    r = _ranked(df, np.where((df.anchor_id == "A2").to_numpy() & (t_in > 20.0), 0.12, 0.0))
+    cp = r.loc[("change_point", "time_in_session_s", "anchor_id")]
+    assert cp["explains"] and cp["gain_over_parts"] > 0.05

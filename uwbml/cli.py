@@ -83,7 +83,8 @@ def _cmd_diagnose(args) -> int:
     path = write_diagnosis_report(rep, args.out, df=df)
     summary = {"report": str(path), "n_rows": rep["n_rows"], "excluded_rows": rep["excluded_rows"],
                "baseline_rmse_m": rep["baseline"]["rmse_m"], "final_rmse_m": rep["final"]["rmse_m"],
-               "effects": [s["effect"] for s in rep["steps"]]}
+               "noise_floor_m": rep["noise_floor_m"], "verdict": rep["verdict"],
+               "steps": [f"{s['effect']} ({s['explained']})" for s in rep["steps"]]}
     if "cir_level" in rep:
         c = rep["cir_level"]
         summary["cir_level"] = {k: {m: c[k].get(m) for m in ("distance", "auc")} for k in ("before", "after") if k in c}

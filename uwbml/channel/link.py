@@ -24,6 +24,7 @@ from ..rng import RNGLike, as_generator
 from .ground import ground_reflection
 from .obstacles import Material, load_materials
 from .pathloss import SPEED_OF_LIGHT_M_S, free_space_path_loss_db, multipath_to_direct_ratio_db
+from .reverb import DiffuseTail, diffuse_tail_rays
 from .sv import load_environment, sv_rays
 
 __all__ = [
@@ -60,6 +61,14 @@ class ChannelConfig(BaseModel):
     max_excess_delay_ns: float = Field(default=300.0, gt=10)
     materials_file: str | None = None
     k0_db: float | None = Field(default=None, description="override the environment's K-factor at 1 m")
+    diffuse_tail: DiffuseTail | None = Field(
+        default=None, description="a room's reverberant tail added to every link (uwbml.channel.reverb); None: off"
+    )
+    sv_overrides: dict[str, float] | None = Field(
+        default=None,
+        description="replace some of the environment's Saleh-Valenzuela parameters (SVParams fields, e.g. "
+        "Lam, Gam, gamma_0, sigma_cluster); None: the 802.15.4a values",
+    )
 
 
 @lru_cache(maxsize=1)
@@ -172,6 +181,11 @@ def propagate(
     if unknown:
         raise ConfigError(f"unknown condition(s) {unknown}; known materials: {', '.join(sorted(mats))}")
     env, sv = _environment(cfg.environment)
+    if cfg.sv_overrides:
+        unknown = sorted(set(cfg.sv_overrides) - set(type(sv).model_fields))
+        if unknown:
+            raise ConfigError(f"channel.sv_overrides: unknown S-V parameter(s) {unknown}; known: {sorted(type(sv).model_fields)}")
+        sv = type(sv).model_validate({**sv.model_dump(), **cfg.sv_overrides})
     tof = d / SPEED_OF_LIGHT_M_S
 
     # direct path: Friis + log-normal shadowing of the whole link
@@ -266,6 +280,14 @@ def propagate(
         taus.append(tof[r] + t)
         gains.append(_phasor(np.sqrt(p), rng.uniform(0, 2 * np.pi, len(r))))
         kinds.append(np.full(len(r), RAY_DIFFRACTED, np.int8))
+    if cfg.diffuse_tail is not None:  # the room's steady reverberant tail (uwbml.channel.reverb)
+        t_row, t_tau, t_gain = diffuse_tail_rays(
+            cfg.diffuse_tail, tof, rng, max_excess_delay_ns=cfg.max_excess_delay_ns, min_gain=ray_floor_gain
+        )
+        rows.append(t_row)
+        taus.append(t_tau)
+        gains.append(t_gain)
+        kinds.append(np.full(len(t_row), RAY_DIFFUSE, np.int8))
     if cfg.ground.enabled and horizontal_distance_m is not None and height_a_m is not None and height_b_m is not None:
         gd, gg, _ = ground_reflection(
             horizontal_distance_m, height_a_m, height_b_m, eps_r=cfg.ground.eps_r, polarisation=cfg.ground.polarisation

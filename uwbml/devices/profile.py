@@ -25,6 +25,8 @@ __all__ = [
     "RadioMode",
     "DiagnosticSpec",
     "PowerFormula",
+    "PulseTemplate",
+    "AccumulatorModel",
     "DIAGNOSTIC_QUANTITIES",
     "CIR_PERIOD_RTOL",
 ]
@@ -66,12 +68,47 @@ class ToaEstimatorConfig(_Frozen):
         default="linear",
         description="how the crossing is interpolated between the two samples around the threshold",
     )
+    first_path_index_quantiles: tuple[float, ...] | None = Field(
+        default=None,
+        description=(
+            "quantiles (at evenly spaced probabilities 0..1) of the buffer index where the first path "
+            "lands, drawn by inverse-CDF interpolation instead of the uniform first_path_index range; "
+            "None: uniform. Fitted from measured LOS first-path indices (uwbml.diagnosis.cir_effects)"
+        ),
+    )
+
+    peak_alignment: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=1.0,
+        description=(
+            "how far acquisition aligns the buffer on the strongest ray instead of the first: the first "
+            "path lands peak_alignment x (strongest-ray excess delay) earlier than its drawn index "
+            "(0: the first path lands at the drawn index; 1: the strongest ray does)"
+        ),
+    )
+
+    first_path_per_frame: bool = Field(
+        default=False,
+        description=(
+            "draw the buffer position for every frame of a repeated (static) link instead of once per "
+            "link: the acquisition timing, hence the sub-tap position of the first path, changes from "
+            "frame to frame"
+        ),
+    )
 
     @field_validator("first_path_index")
     @classmethod
     def _ordered(cls, v: tuple[float, float]) -> tuple[float, float]:
         if v[0] > v[1]:
             raise ValueError(f"first_path_index must be (low, high), got {v}")
+        return v
+
+    @field_validator("first_path_index_quantiles")
+    @classmethod
+    def _quantiles(cls, v: tuple[float, ...] | None) -> tuple[float, ...] | None:
+        if v is not None and (len(v) < 2 or np.any(np.diff(v) < 0) or not np.all(np.isfinite(v))):
+            raise ValueError(f"first_path_index_quantiles must be >= 2 finite non-decreasing values, got {v}")
         return v
 
 
@@ -158,6 +195,130 @@ class PowerFormula(_Frozen):
     rxpacc_jitter: int = Field(default=0, ge=0, description="N varies uniformly by +- this")
 
 
+class PulseTemplate(_Frozen):
+    """A sampled pulse shape (complex baseband) that replaces the Gaussian envelope.
+
+    ``re[i] + j im[i]`` is the pulse at time ``(i - (len(re) - 1) / 2) * step_ns``
+    from its centre (the centre sample is ``t = 0``, where a ray's delay puts
+    it); between samples it is linearly interpolated, outside it is zero.
+    Estimated from measured CIRs aligned on their first path
+    (:func:`uwbml.diagnosis.cir_effects.estimate_pulse_template`).
+    """
+
+    step_ns: float = Field(gt=0, description="sample spacing of re / im, ns")
+    re: tuple[float, ...] = Field(description="in-phase samples (peak magnitude 1 at the centre)")
+    im: tuple[float, ...] = Field(default=(), description="quadrature samples; empty: a real pulse")
+    source: str = ""
+
+    @model_validator(mode="after")
+    def _shape(self) -> PulseTemplate:
+        n = len(self.re)
+        if n < 3 or n % 2 == 0:
+            raise ValueError(f"pulse_template.re must have an odd length >= 3 (centre sample = t 0), got {n}")
+        if self.im and len(self.im) != n:
+            raise ValueError(f"pulse_template.im has {len(self.im)} samples, re has {n}; give both or re only")
+        if not np.any(np.asarray(self.re)) and not np.any(np.asarray(self.im or (0.0,))):
+            raise ValueError("pulse_template is all zeros")
+        return self
+
+    @property
+    def half_span_ns(self) -> float:
+        return 0.5 * (len(self.re) - 1) * self.step_ns
+
+    def values(self, t_ns: np.ndarray) -> np.ndarray:
+        """The pulse at times ``t_ns`` (ns from its centre), complex128, zero outside the span."""
+        t = np.asarray(t_ns, dtype=float)
+        grid = (np.arange(len(self.re)) - 0.5 * (len(self.re) - 1)) * self.step_ns
+        out = np.interp(t, grid, self.re, left=0.0, right=0.0).astype(np.complex128)
+        if self.im:
+            out += 1j * np.interp(t, grid, self.im, left=0.0, right=0.0)
+        return out
+
+
+class AccumulatorModel(_Frozen):
+    """The preamble accumulator as the chip's CIR dump shows it (DW1000 style).
+
+    Without it the simulator writes ``CIR [sqrt(mW)] x RXPACC x 10^(A/20)``
+    with ``RXPACC`` from :class:`PowerFormula` and the link budget's thermal
+    noise scaled the same way (native noise proportional to RXPACC).  With it,
+    per row:
+
+    * per-symbol scale ``s = 10^((A + gain_db) / 20)`` native units per sqrt(mW):
+      UM 4.7.1 gives back ``10 log10 P + gain_db`` from the dump;
+    * symbols available ``N_max``: drawn from ``symbols_quantiles``
+      (inverse CDF), else :class:`PowerFormula`'s ``rxpacc +- rxpacc_jitter``;
+    * saturation: accumulation stops after the first symbol at which the
+      largest component ``max(|re|, |im|)`` of the accumulated clean CIR
+      reaches ``saturation_level``: ``N = min(N_max, ceil(saturation_level /
+      (s max_k max(|re_k|, |im_k|))))`` (reported as RXPACC);
+    * noise (native, per quadrature): ``noise_std (N / noise_ref_symbols) ^
+      noise_rxpacc_exponent`` times a log-normal row factor of
+      ``noise_spread_db`` (std of ``20 log10``), coloured by the FIR
+      ``noise_filter_re + j noise_filter_im`` (normalised to unit power gain);
+      ``noise_std`` None: the link budget's thermal noise, ``s N`` times its
+      sqrt(mW) value;
+    * self-noise: a white interference of std ``10^(self_noise_db / 20)`` times
+      the per-symbol clean peak in every accumulated symbol, independent
+      between symbols, so ``10^(self_noise_db / 20) peak / sqrt(N)`` in the
+      dump (``peak``: the accumulated clean peak) -- the signal-dependent
+      noise of a correlating accumulator; None: none; coloured by its own FIR
+      ``self_noise_filter_re + j self_noise_filter_im`` (empty: white);
+    * DC offset: ``N (dc_per_symbol + dc_spread_per_symbol (z_re + j z_im))``
+      native units on every tap (a DC offset of the baseband samples adds up
+      coherently with the preamble);
+    * ``quantise``: the dump is rounded to integers (ACC_MEM holds 16-bit
+      integers, DW1000 UM 7.2.38).
+
+    The leading-edge detector sees the same noisy CIR.  Every part is off
+    (or the no-accumulator behaviour) at its default.
+    """
+
+    gain_db: float = Field(default=0.0, description="native amplitude per symbol re 10^(A/20) sqrt(P_mW), dB")
+    symbols_quantiles: tuple[float, ...] | None = Field(
+        default=None, description="quantiles (probabilities 0..1, evenly spaced) of the symbols available"
+    )
+    saturation_level: float | None = Field(default=None, gt=0, description="component level that stops accumulation, native")
+    noise_std: float | None = Field(default=None, gt=0, description="per-quadrature noise std at noise_ref_symbols, native")
+    noise_ref_symbols: float = Field(default=1000.0, gt=0)
+    noise_rxpacc_exponent: float = Field(default=0.5, description="noise std grows as N^exponent (0.5: independent per symbol)")
+    noise_spread_db: float = Field(default=0.0, ge=0, description="row-to-row std of the noise level, dB")
+    self_noise_db: float | None = Field(
+        default=None, description="per-symbol self-noise std per quadrature re the per-symbol clean peak, dB"
+    )
+    noise_filter_re: tuple[float, ...] = Field(default=(), description="noise colouring FIR, real part; empty: white")
+    noise_filter_im: tuple[float, ...] = ()
+    self_noise_filter_re: tuple[float, ...] = Field(default=(), description="self-noise colouring FIR; empty: white")
+    self_noise_filter_im: tuple[float, ...] = ()
+    dc_per_symbol: tuple[float, float] = Field(default=(0.0, 0.0), description="mean DC offset per symbol (re, im), native")
+    dc_spread_per_symbol: float = Field(default=0.0, ge=0, description="row-to-row std of the DC per symbol and quadrature")
+    quantise: bool = False
+
+    @model_validator(mode="after")
+    def _check(self) -> AccumulatorModel:
+        q = self.symbols_quantiles
+        if q is not None and (len(q) < 2 or np.any(np.diff(q) < 0) or q[0] < 1):
+            raise ValueError(f"accumulator.symbols_quantiles must be >= 2 non-decreasing values >= 1, got {q}")
+        for name in ("noise_filter", "self_noise_filter"):
+            re, im = getattr(self, f"{name}_re"), getattr(self, f"{name}_im")
+            if im and len(im) != len(re):
+                raise ValueError(f"accumulator.{name}_im must have as many taps as {name}_re (or be empty)")
+            if re and not np.any(np.asarray(re + im)):
+                raise ValueError(f"accumulator.{name}_re is all zeros")
+        return self
+
+    def noise_filter(self, which: str = "thermal") -> np.ndarray | None:
+        """A colouring FIR (``"thermal"`` or ``"self"``) as complex128 with unit power gain, or
+        None (white)."""
+        name = {"thermal": "noise_filter", "self": "self_noise_filter"}[which]
+        re, im = getattr(self, f"{name}_re"), getattr(self, f"{name}_im")
+        if not re:
+            return None
+        h = np.asarray(re, dtype=float).astype(np.complex128)
+        if im:
+            h = h + 1j * np.asarray(im, dtype=float)
+        return h / np.sqrt(np.sum(np.abs(h) ** 2))
+
+
 class DeviceProfile(_Frozen):
     """Everything the framework knows about one UWB chip model."""
 
@@ -186,6 +347,12 @@ class DeviceProfile(_Frozen):
     link: LinkBudget
     diagnostics: tuple[DiagnosticSpec, ...]
     power_formula: PowerFormula | None = None
+    pulse_template: PulseTemplate | None = Field(
+        default=None, description="measured pulse shape replacing the Gaussian envelope; None: Gaussian"
+    )
+    accumulator: AccumulatorModel | None = Field(
+        default=None, description="CIR-dump model (saturation, native noise, DC, quantisation); None: off"
+    )
     antenna_delay_mean_s: float = Field(description="nominal antenna delay (per unit, TX+RX)")
     antenna_delay_spread_s: float = Field(ge=0, description="std of antenna delay across units")
     crystal_ppm: float = Field(ge=0, description="crystal tolerance, +- ppm")
@@ -210,6 +377,15 @@ class DeviceProfile(_Frozen):
         hi = self.toa.first_path_index[1]
         if hi >= self.cir_taps - 4:
             raise ValueError(f"toa.first_path_index {self.toa.first_path_index} leaves no room in {self.cir_taps} taps")
+        q = self.toa.first_path_index_quantiles
+        if q is not None and (q[0] < 0 or q[-1] >= self.cir_taps - 4):
+            raise ValueError(f"toa.first_path_index_quantiles span {q[0]}..{q[-1]}: outside 0..{self.cir_taps - 4} taps")
+        if self.accumulator is not None and (self.power_formula is None or self.cir_kind != "complex_baseband"):
+            raise ValueError(
+                f"device {self.id!r}: accumulator needs a power_formula (A, RXPACC) and cir_kind complex_baseband"
+            )
+        if self.pulse_template is not None and self.cir_kind == "rf_real":
+            raise ValueError(f"device {self.id!r}: pulse_template is a baseband pulse; cir_kind rf_real renders the RF waveform")
         return self
 
     # ---- derived quantities -------------------------------------------------

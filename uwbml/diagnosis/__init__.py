@@ -1,22 +1,35 @@
 """The diagnosis layer: find, trace and add the structure left in ranging residuals.
 
-:mod:`uwbml.diagnosis.structure` ranks candidate covariates by how much of the
-residual each explains out of sample, against a permutation null (issue 3,
-section 2 step 1).
+:mod:`~uwbml.diagnosis.structure` finds structure in the residual (single
+covariates, interactions, 2-D space, change points) against permutation nulls;
+:mod:`~uwbml.diagnosis.hypotheses` is the mechanism x scope space that traces it;
+:mod:`~uwbml.diagnosis.attribution` chooses (one-SE rule, rivals);
+:mod:`~uwbml.diagnosis.noise` estimates the noise floor from the data;
+:mod:`~uwbml.diagnosis.loop` runs find-trace-add-re-simulate (:func:`diagnose`).
 """
 
 from __future__ import annotations
 
-from .attribution import EffectFit, fit_best_effect
+from .attribution import EffectFit, attribute, fit_best_effect
 from .cir_level import cir_level_report, compare_cir_features
 from .closed_loop import closed_loop_main, run_closed_loop
+from .hypotheses import Design, Hypothesis, enumerate_hypotheses, select
 from .loop import diagnose, model_effects
-from .model import RangeModel, load_range_model, predict_offsets
+from .model import RangeModel, load_range_model, predict_offsets, resimulate
+from .noise import noise_floor
 from .report import write_diagnosis_report
-from .structure import candidate_covariates, cv_groups, rank_covariates
+from .structure import candidate_covariates, cv_groups, rank_covariates, rank_structure
 
 __all__ = [
+    "Design",
     "EffectFit",
+    "Hypothesis",
+    "attribute",
+    "enumerate_hypotheses",
+    "noise_floor",
+    "rank_structure",
+    "resimulate",
+    "select",
     "RangeModel",
     "load_range_model",
     "predict_offsets",

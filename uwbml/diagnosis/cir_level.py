@@ -5,21 +5,28 @@ simulator lacks in the *ranges*; this module asks what it lacks in the *channel
 impulse responses* (issue 3, "CIR level"):
 
 1. :func:`cir_level_features` reduces every CIR (measured or simulated, the
-   same code path) to six scale-free shape features, :data:`CIR_LEVEL_FEATURES`;
+   same code path) to six scale-free shape features, :data:`CIR_LEVEL_FEATURES`,
+   and thirteen receiver-level ones (:data:`CIR_ALL_FEATURES` is both);
 2. :func:`simulate_matching` simulates, for every measured row, a CIR for the
    same device, geometry and condition;
 3. :func:`compare_cir_features` measures how far the two feature distributions
    are apart: a 1-D Wasserstein distance per feature, normalised by the
    measured feature's IQR, their mean as the headline ``distance``, and the
    cross-validated AUC of a classifier that tries to tell the two apart
-   (0.5: indistinguishable);
+   (0.5: indistinguishable; folds of whole sessions,
+   :mod:`uwbml.diagnosis.cir_twosample`);
 4. :func:`cir_sensitivity` perturbs channel, obstacle, geometry and device
    parameters (:data:`DEFAULT_PARAMETERS`) one at a time and ranks them by how
    much they move that distance;
 5. :func:`fit_cir_configuration` searches the top-ranked parameters by
    coordinate descent on one half of the sessions and reports the distance
    before and after on the other (held-out) half;
-6. :func:`cir_level_report` runs it all and returns the JSON-able
+6. the CIR-level loop (:func:`~uwbml.diagnosis.cir_loop.run_cir_loop`,
+   issue 13 item 5) starts from that fit: the classifier's most important
+   feature is traced to candidate simulator effects
+   (:mod:`uwbml.diagnosis.cir_effects`), the best fitted one is added, and so
+   on, every step reported on the held-out sessions;
+7. :func:`cir_level_report` runs it all and returns the JSON-able
    ``"cir_level"`` section of the diagnosis report.
 
 A configuration is a :class:`CirSetup` (channel config, obstacle materials,
@@ -39,8 +46,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..features.cir_shape import CIR_LEVEL_FEATURES, check_cir_frame, cir_level_features
+from ..features.cir_shape import (
+    CIR_ALL_FEATURES,
+    CIR_LEVEL_FEATURES,
+    check_cir_frame,
+    cir_level_features,
+)
 from ..rng import RNGLike, as_generator
+from .cir_loop import resolve_overrides, run_cir_loop, sampling_floor
 from .cir_setup import (
     DEFAULT_CONDITION_MAP,
     DEFAULT_PARAMETERS,
@@ -49,9 +62,11 @@ from .cir_setup import (
     _sim_conditions,
     simulate_matching,
 )
+from .cir_twosample import classifier_test, wasserstein_table
 from .report import _jsonable
 
 __all__ = [
+    "CIR_ALL_FEATURES",
     "CIR_LEVEL_FEATURES",
     "DEFAULT_CONDITION_MAP",
     "DEFAULT_PARAMETERS",
@@ -69,63 +84,15 @@ __all__ = [
 # ---------------------------------------------------------------------------
 # two-sample comparison
 # ---------------------------------------------------------------------------
-def _wasserstein(meas: pd.DataFrame, sim: pd.DataFrame, features) -> dict:
-    from scipy.stats import wasserstein_distance
-
-    raw, norm, scale = {}, {}, {}
-    for f in features:
-        a = meas[f].to_numpy(dtype=float)
-        b = sim[f].to_numpy(dtype=float)
-        a, b = a[np.isfinite(a)], b[np.isfinite(b)]
-        if len(a) == 0 or len(b) == 0:
-            raw[f] = norm[f] = scale[f] = float("nan")
-            continue
-        q75, q25 = np.percentile(a, [75, 25])
-        s = q75 - q25
-        if not s > 0:  # discrete features (peak_count) can have a zero IQR
-            s = float(np.std(a))
-        s = s if s > 0 else 1.0
-        raw[f] = float(wasserstein_distance(a, b))
-        scale[f] = float(s)
-        norm[f] = raw[f] / s
-    vals = np.array([v for v in norm.values() if np.isfinite(v)])
-    return {
-        "wasserstein": raw,
-        "wasserstein_normalised": norm,
-        "scale": scale,
-        "distance": float(vals.mean()) if len(vals) else float("nan"),
-    }
-
-
-def _classifier_auc(meas: pd.DataFrame, sim: pd.DataFrame, features, seed: int, folds: int = 5) -> float:
-    from sklearn.ensemble import HistGradientBoostingClassifier
-    from sklearn.metrics import roc_auc_score
-    from sklearn.model_selection import StratifiedKFold, cross_val_predict
-    from threadpoolctl import threadpool_limits
-
-    x = np.vstack([meas[list(features)].to_numpy(dtype=float), sim[list(features)].to_numpy(dtype=float)])
-    y = np.r_[np.ones(len(meas)), np.zeros(len(sim))]
-    if min(len(meas), len(sim)) < 2 * folds:
-        return float("nan")
-    clf = HistGradientBoostingClassifier(
-        max_iter=60, learning_rate=0.1, max_leaf_nodes=15, min_samples_leaf=20, early_stopping=False, random_state=seed
-    )
-    cv = StratifiedKFold(n_splits=folds, shuffle=True, random_state=seed)
-    # one OpenMP thread: after the simulator's worker threads, a multi-threaded fit was seen
-    # to stall indefinitely on a 2-core machine; single-threaded it takes well under a second
-    with threadpool_limits(limits=1, user_api="openmp"):
-        prob = cross_val_predict(clf, x, y, cv=cv, method="predict_proba")[:, 1]
-    return float(roc_auc_score(y, prob))
-
-
 def compare_cir_features(
     measured_feats: pd.DataFrame,
     simulated_feats: pd.DataFrame,
     *,
-    features: Sequence[str] = CIR_LEVEL_FEATURES,
+    features: Sequence[str] = CIR_ALL_FEATURES,
     classifier: bool = True,
     per_condition: bool = True,
     rng: RNGLike = 0,
+    row_folds: bool = True,
 ) -> dict:
     """Two-sample distances between measured and simulated CIR features.
 
@@ -140,18 +107,25 @@ def compare_cir_features(
         Repeat everything per ``condition`` present in both frames.
     rng : Generator, int or None
         Seeds the cross-validation split and the classifier.
+    row_folds : bool
+        Also the row-fold AUC (``auc_rows``; not repeated per condition).
 
     Returns
     -------
     dict
         ``n_measured``, ``n_simulated``; ``wasserstein`` (per feature, in the
         feature's unit); ``wasserstein_normalised`` (divided by the measured
-        feature's IQR, its std where the IQR is 0); ``scale`` (that divisor);
+        feature's IQR, the pooled IQR or std where that is 0:
+        :func:`~uwbml.diagnosis.cir_twosample.wasserstein_table`); ``scale`` (that divisor);
         ``distance`` (mean of the normalised distances: 0 identical, ~1 shifted
         by an IQR); ``auc`` (5-fold cross-validated ROC AUC of a gradient-
-        boosted classifier telling measured from simulated rows: 0.5 means
+        boosted classifier telling measured from simulated rows, folds of
+        whole sessions when the frames have a ``session`` column -- see
+        :mod:`uwbml.diagnosis.cir_twosample` for why: 0.5 means
         indistinguishable, 1 perfectly separable; NaN if not computed or fewer
-        than 10 rows a side); ``per_condition`` (the same per condition);
+        than 10 rows a side); ``auc_rows`` (the same with folds of random
+        rows, which a static channel per session inflates towards 1);
+        ``per_condition`` (the same per condition);
         ``condition_distance`` (mean of the per-condition distances, each
         normalised by that condition's IQRs; ``distance`` where there are no
         conditions).  Pooling the conditions can hide a mismatch (a simulated
@@ -164,15 +138,17 @@ def compare_cir_features(
         raise ValueError(f"features {missing} are not columns of both frames; compute them with cir_level_features")
     seed = int(as_generator(rng).integers(2**31 - 1))
     out: dict[str, Any] = {"n_measured": int(len(measured_feats)), "n_simulated": int(len(simulated_feats))}
-    out.update(_wasserstein(measured_feats, simulated_feats, features))
-    out["auc"] = _classifier_auc(measured_feats, simulated_feats, features, seed) if classifier else float("nan")
+    out.update(wasserstein_table(measured_feats, simulated_feats, features))
+    test = classifier_test(measured_feats, simulated_feats, features, seed=seed, row_folds=row_folds) if classifier else {}
+    out["auc"] = test.get("auc", float("nan"))
+    out["auc_rows"] = test.get("auc_rows", float("nan"))
     if per_condition and "condition" in measured_feats.columns and "condition" in simulated_feats.columns:
         out["per_condition"] = {}
         for cond in sorted(set(measured_feats["condition"]) & set(simulated_feats["condition"])):
             m = measured_feats[measured_feats["condition"] == cond]
             s = simulated_feats[simulated_feats["condition"] == cond]
             out["per_condition"][str(cond)] = compare_cir_features(
-                m, s, features=features, classifier=classifier, per_condition=False, rng=seed
+                m, s, features=features, classifier=classifier, per_condition=False, rng=seed, row_folds=False
             )
         d = [v["distance"] for v in out["per_condition"].values() if np.isfinite(v["distance"])]
         out["condition_distance"] = float(np.mean(d)) if d else out["distance"]
@@ -181,11 +157,11 @@ def compare_cir_features(
     return out
 
 
-def _distance(meas_feats, frame, setup, rng, classifier=False, range_errors=False):
+def _distance(meas_feats, frame, setup, rng, classifier=False, range_errors=False, features=CIR_ALL_FEATURES):
     """:func:`compare_cir_features` of ``frame`` against its simulation under ``setup``
     (with ``range_errors``, also the range errors of the same simulation)."""
     sim = simulate_matching(frame, setup=setup, rng=rng)
-    out = compare_cir_features(meas_feats, cir_level_features(sim), classifier=classifier, rng=rng)
+    out = compare_cir_features(meas_feats, cir_level_features(sim), features=features, classifier=classifier, rng=rng)
     if range_errors:
         out["range_error"] = range_error_comparison(frame, sim)
     return out
@@ -218,8 +194,9 @@ def range_error_comparison(measured: pd.DataFrame, simulated: pd.DataFrame) -> d
 
 
 def _score(meas_feats, frame, setup, rng) -> float:
-    """The objective of the sensitivity and the fit: the per-condition distance."""
-    return _distance(meas_feats, frame, setup, rng)["condition_distance"]
+    """The objective of the sensitivity and the fit: the per-condition distance of the six
+    channel-shape features (the receiver-level ones are the CIR-level loop's)."""
+    return _distance(meas_feats, frame, setup, rng, features=CIR_LEVEL_FEATURES)["condition_distance"]
 
 
 def _applicable(params, setup, frame) -> list[CirParameter]:
@@ -437,6 +414,11 @@ def _subsample(frame: pd.DataFrame, n: int, rng: np.random.Generator) -> pd.Data
     return frame[keep]
 
 
+#: loop settings of the report: quick (the test suite, well under a minute on two cores) and full
+_QUICK_LOOP = {"max_steps": 4, "top_features": 1, "importance_repeats": 1, "folds": 3, "fallback": False}
+_FULL_LOOP = {"max_steps": 16, "top_features": 3, "importance_repeats": 3, "folds": 5, "fallback": True}
+
+
 def cir_level_report(
     frame: pd.DataFrame,
     *,
@@ -454,8 +436,10 @@ def cir_level_report(
     frame : DataFrame
         Measured data-contract rows with CIRs.
     quick : bool
-        Subsample to ~1200 rows and fit the top 3 parameters in one sweep (well
-        under a minute on two cores); otherwise all rows, top 5, two sweeps.
+        Subsample to ~900 rows, fit the top 3 parameters in one sweep and run
+        at most 4 loop steps tracing the top feature only (well under a minute
+        on two cores); otherwise all rows, top 5, two sweeps, up to 16 loop
+        steps tracing the top 3 features (about 10 minutes on Kolakowski 2018).
     rng : Generator, int or None
     setup : CirSetup, optional
         Starting configuration (the simulator's defaults).
@@ -467,11 +451,19 @@ def cir_level_report(
     Returns
     -------
     dict (JSON-able; NaN written as None)
-        ``n_measured``, ``n_simulated``, ``device``, ``features``,
-        ``condition_map``, ``before``/``after`` (held-out comparison:
-        ``wasserstein``, ``wasserstein_normalised``, ``distance``, ``auc``,
-        ``per_condition``), ``sensitivity`` (ranking), ``overrides``,
-        ``fit``, ``runtime_s``.
+        ``n_measured``, ``n_simulated``, ``device``, ``features``
+        (:data:`CIR_ALL_FEATURES`), ``condition_map``, ``before`` / ``after``
+        (held-out comparison of the starting setup and of the loop's final
+        setup: ``wasserstein``, ``wasserstein_normalised``, ``distance``,
+        ``auc`` (session folds), ``auc_rows``, ``per_condition``,
+        ``range_error``), ``after_fit`` (the same after the one-parameter fit
+        alone), ``sensitivity`` (ranking), ``fit`` (its history),
+        ``fit_overrides``, ``overrides`` (the fit's and the loop's: with
+        ``condition_map`` they reproduce the final setup from
+        :class:`CirSetup`), ``loop`` (:func:`~uwbml.diagnosis.cir_loop.run_cir_loop`'s
+        ``steps``, ``goal``, ``features``, ``stop_reason``, and
+        ``sampling_floor``: :func:`~uwbml.diagnosis.cir_loop.sampling_floor`
+        of the final setup on the held-out rows), ``runtime_s``.
 
     Raises
     ------
@@ -482,13 +474,29 @@ def cir_level_report(
     check_cir_frame(frame)
     gen = as_generator(rng)
     seed = int(gen.integers(2**31 - 1))
-    budget = max_rows if max_rows is not None else (1200 if quick else len(frame))
+    budget = max_rows if max_rows is not None else (900 if quick else len(frame))
     sub = _subsample(frame.reset_index(drop=True), budget, np.random.default_rng(seed))
     setup = setup or CirSetup()
+    dev_id = _frame_device(sub)
     fit = fit_cir_configuration(
         sub, parameters=parameters, setup=setup, top_k=3 if quick else 5, rounds=1 if quick else 2, rng=seed,
         progress=progress,
     )
+    # the CIR-level loop (issue 13 item 5) starts where the one-parameter fit ended, on the
+    # same split; its final setup is the report's "after"
+    fit_m, test_m = split_sessions(sub)
+    start_ov = resolve_overrides(setup, fit["overrides"], dev_id)
+    loop = run_cir_loop(
+        sub, fit_mask=fit_m, test_mask=test_m, setup=setup.with_overrides(start_ov, dev_id), rng=seed,
+        progress=progress, **(_QUICK_LOOP if quick else _FULL_LOOP),
+    )
+    overrides = dict(start_ov)
+    for key, value in loop["overrides"].items():
+        overrides.pop(key, None)
+        overrides[key] = value
+    test_f = sub[test_m]
+    after = _distance(cir_level_features(test_f), test_f, loop["setup"], seed + 1, classifier=True, range_errors=True)
+    floor = sampling_floor(test_f, loop["setup"], draws=1 if quick else 2, rng=seed)
     devices = sorted(set(sub["device"].astype(str))) if "device" in sub.columns else []
     strip = ("n_measured", "n_simulated")
     out = {
@@ -496,7 +504,7 @@ def cir_level_report(
         "n_simulated": fit["before"]["n_simulated"],
         "n_rows_used": int(len(sub)),
         "device": devices[0] if len(devices) == 1 else devices,
-        "features": list(CIR_LEVEL_FEATURES),
+        "features": list(CIR_ALL_FEATURES),
         "condition_map": dict(setup.condition_map),
         "quick": bool(quick),
         "heldout_sessions": fit["test_sessions"],
@@ -505,10 +513,13 @@ def cir_level_report(
         "sensitivity": [{k: r[k] for k in ("parameter", "improvement", "effect", "base_value", "best_value",
                                            "base_distance", "best_distance", "note")}
                         for r in fit["sensitivity"]],
-        "overrides": fit["overrides"],
+        "overrides": overrides,
         "fit": {k: fit[k] for k in ("history", "fit_distance_before", "fit_distance_after")},
-        "after": {k: v for k, v in fit["after"].items() if k not in strip},
-        "n_simulated_after": fit["after"]["n_simulated"],
+        "fit_overrides": start_ov,
+        "after_fit": {k: v for k, v in fit["after"].items() if k not in strip},
+        "after": {k: v for k, v in after.items() if k not in strip},
+        "n_simulated_after": after["n_simulated"],
+        "loop": {k: loop[k] for k in ("steps", "goal", "features", "stop_reason")} | {"sampling_floor": floor},
     }
     out["runtime_s"] = float(time.perf_counter() - t0)
     return _jsonable(out)

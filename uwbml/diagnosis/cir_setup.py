@@ -46,20 +46,32 @@ def _environment_k0(name: str) -> float:
 
 
 def _copy_nested(model, path: Sequence[str], value):
-    """``model`` with the (nested pydantic) field ``path`` set to ``value``."""
+    """``model`` with the (nested pydantic) field ``path`` set to ``value``, validated.
+
+    The copy is re-validated, so a plain mapping becomes the nested model (an
+    ``accumulator`` or ``pulse_template`` read back from a fitted YAML file)
+    and the model's own consistency checks run on the new value.
+    """
+    from pydantic import ValidationError
+
     head, *rest = path
+    if model is None:
+        raise ValueError(f"cannot set {head!r} inside a section that is not set (None); set the whole section first")
     if head not in type(model).model_fields:
         raise ValueError(f"{type(model).__name__} has no field {head!r}; fields: {sorted(type(model).model_fields)}")
     new = value if not rest else _copy_nested(getattr(model, head), rest, value)
     if not rest and hasattr(getattr(model, head), "mean") and not hasattr(value, "mean"):
         new = getattr(model, head).model_copy(update={"mean": float(value)})  # Normal: set its mean
-    return model.model_copy(update={head: new})
+    try:
+        return type(model).model_validate({**dict(model), head: new})
+    except ValidationError as exc:
+        raise ValueError(f"{type(model).__name__}.{head} = {value!r} is not valid: {exc}") from exc
 
 
 def _get_nested(model, path: Sequence[str]):
     v = model
     for p in path:
-        v = getattr(v, p)
+        v = getattr(v, p) if v is not None else None  # a section that is not set reads as None
     return v.mean if hasattr(v, "mean") else v
 
 
@@ -162,6 +174,7 @@ def simulate_matching(
     rng: RNGLike = 0,
     height_m: float = 1.2,
     setup: CirSetup | None = None,
+    static_sessions: bool = False,
 ) -> pd.DataFrame:
     """Simulate a CIR for every measured row: same device, geometry and condition.
 
@@ -169,7 +182,12 @@ def simulate_matching(
     realisations of it), so the simulated rows sample the *ensemble* of
     channels of the configured environment; the measured rows of a static
     geometry share one physical channel, which the comparison must keep in
-    mind (few geometries: a lumpy measured distribution).
+    mind (few geometries: a lumpy measured distribution).  With
+    ``static_sessions`` the simulation has that structure too: the rows of a
+    session that share geometry, condition and device share one channel draw
+    (one link, one frame per measured row) -- what a measurement campaign of
+    static geometries looks like, used to tell the sampling floor of the
+    comparison (:func:`uwbml.diagnosis.cir_loop.sampling_floor`).
 
     Parameters
     ----------
@@ -181,9 +199,11 @@ def simulate_matching(
         profile, 1.2 m for missing heights -- Kolakowski 2018 publishes no
         heights and says to treat both ends as level).  Ignored if ``setup``.
     repeats : int
-        Simulated rows per measured row.
+        Simulated rows per measured row (1 with ``static_sessions``).
     rng : Generator, int or None
     setup : CirSetup, optional
+    static_sessions : bool
+        One channel draw per session and geometry instead of per row.
 
     Returns
     -------
@@ -206,6 +226,8 @@ def simulate_matching(
         )
     if len(frame) == 0:
         raise ValueError("frame is empty: nothing to simulate")
+    if static_sessions:
+        return _simulate_static(frame, setup, rng)
     need = ["anchor_x_m", "anchor_y_m", "tag_x_m", "tag_y_m"]
     missing = [c for c in need if c not in frame.columns]
     if missing:
@@ -239,6 +261,26 @@ def simulate_matching(
     out = pd.concat(parts, ignore_index=True)
     out["condition"] = label[out["epoch"].to_numpy()]
     return out
+
+
+def _simulate_static(frame: pd.DataFrame, setup: CirSetup, rng: RNGLike) -> pd.DataFrame:
+    """:func:`simulate_matching` with one channel per (session, geometry, condition, device)."""
+    keys = [c for c in ("session", "anchor_x_m", "anchor_y_m", "anchor_z_m", "tag_x_m", "tag_y_m", "tag_z_m",
+                        "condition", "device") if c in frame.columns]
+    key_frame = frame[keys].reset_index(drop=True).astype({c: str for c in ("session", "condition", "device")
+                                                           if c in keys})
+    codes, _ = pd.factorize(pd.MultiIndex.from_frame(key_frame.fillna(-1e9)))
+    order = np.argsort(codes, kind="stable")  # measured rows grouped, in frame order within a group
+    count = np.bincount(codes)
+    start = np.r_[0, np.cumsum(count)[:-1]]
+    heads = order[start]
+    sim = simulate_matching(frame.iloc[heads], setup=setup, repeats=int(count.max()), rng=rng)
+    group = sim["epoch"].to_numpy()
+    within = sim.groupby(group).cumcount().to_numpy()
+    sim = sim[within < count[group]].reset_index(drop=True)
+    group, within = group[within < count[group]], within[within < count[group]]
+    sim["epoch"] = order[start[group] + within]  # the measured row each simulated frame stands for
+    return sim
 
 
 # ---------------------------------------------------------------------------

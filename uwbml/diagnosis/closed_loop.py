@@ -74,6 +74,8 @@ DATASETS = {
 }
 
 _CIR_COLUMNS = ("cir_re", "cir_im")
+#: simulated draws per measured geometry of the loop that starts from the simulator (full, quick)
+SIM_DRAWS, SIM_DRAWS_QUICK = 128, 16
 
 
 def run_closed_loop(
@@ -127,6 +129,10 @@ def run_closed_loop(
     if simulator:
         sim_rep = _simulator_loop(ranges, rep.get("cir_level"), quick=quick)
         rep["simulator_loop"] = _short(sim_rep)
+        g, sm = rep["final"]["rmse_m"], sim_rep["final"]["rmse_m"]
+        # issue 13: the route from the simulator must end no worse than 1.2x the route from geometry
+        rep["routes"] = {"geometry_final_rmse_m": g, "simulator_final_rmse_m": sm, "ratio": sm / g if g > 0 else None,
+                         "goal_ratio": 1.2, "met": bool(g > 0 and sm <= 1.2 * g)}
     rep["runtime_s"] = round(time.time() - t0, 1)
     write_diagnosis_report(rep, out, df=ranges)
     if sim_rep is not None:
@@ -144,18 +150,23 @@ def _simulator_loop(ranges, cir: dict | None, *, quick: bool) -> dict[str, Any]:
     setup = None
     if cir and cir.get("overrides") is not None:
         setup = {"device": cir.get("device"), "condition_map": cir.get("condition_map"), "overrides": cir["overrides"]}
-    model = RangeModel(simulate={"setup": setup, "draws": 8 if quick else 32, "seed": 0})
+    # the median of many draws per geometry: the simulator's expected error, not one channel's
+    # (the Monte Carlo scatter of a median of 32 draws was ~0.05 m on Hanyang, more than the loop
+    # could remove)
+    model = RangeModel(simulate={"setup": setup, "draws": SIM_DRAWS_QUICK if quick else SIM_DRAWS, "seed": 0})
     rep = diagnose(ranges, model=model, max_steps=3 if quick else 6, n_permutations=10 if quick else 20, rng=0)
     rep["setup"] = "CIR-level fitted setup" if setup else "simulator defaults"
     return rep
 
 
 def _short(rep: dict[str, Any]) -> dict[str, Any]:
-    keys = ("effect", "covariates", "explained", "rmse_m", "mae_m", "p95_abs_m", "model_effect")
+    keys = ("effect", "mechanism", "scope", "covariates", "explained", "rmse_m", "mae_m", "p95_abs_m",
+            "fitted_rmse_m", "model_effect")
     return {"setup": rep.get("setup"), "geometry_only": rep["geometry_only"], "baseline": rep["baseline"],
             "steps": [{k: s[k] for k in keys} for s in rep["steps"]], "final": rep["final"],
+            "noise_floor_m": rep["noise_floor_m"], "verdict": rep["verdict"],
             "stop_reason": rep["stop_reason"], "remaining_structure": rep["remaining_structure"][:5],
-            "notes": rep.get("notes", [])}
+            "remaining": rep.get("remaining"), "notes": rep.get("notes", [])}
 
 
 def _write_fitted(rep: dict[str, Any], path: Path, dataset: ClosedLoopDataset, quick: bool) -> None:
@@ -188,14 +199,16 @@ def _write_fitted(rep: dict[str, Any], path: Path, dataset: ClosedLoopDataset, q
 def summary(rep: dict[str, Any]) -> dict[str, Any]:
     """The short form printed by the scripts and shown by ``uwbml demo``."""
     out = {"dataset": rep.get("dataset"), "n_rows": rep["n_rows"], "cv_groups": rep["cv_groups"],
-           "baseline": rep["baseline"], "final": rep["final"],
+           "baseline": rep["baseline"], "final": rep["final"], "noise_floor_m": rep["noise_floor_m"],
+           "verdict": rep["verdict"],
            "steps": [{"effect": s["effect"], "explained": s["explained"], "rmse_m": s["rmse_m"],
                       "mae_m": s["mae_m"], "p95_abs_m": s["p95_abs_m"]} for s in rep["steps"]],
            "runtime_s": rep.get("runtime_s")}
     if "simulator_loop" in rep:
         sl = rep["simulator_loop"]
         out["simulator_loop"] = {"setup": sl["setup"], "baseline": sl["baseline"], "final": sl["final"],
-                                 "steps": [s["effect"] for s in sl["steps"]]}
+                                 "verdict": sl["verdict"], "steps": [s["effect"] for s in sl["steps"]]}
+        out["routes"] = rep.get("routes")
     cir = rep.get("cir_level")
     if cir and "before" in cir:
         keys = ("distance", "condition_distance", "auc")

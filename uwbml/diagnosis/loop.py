@@ -1,22 +1,33 @@
-"""The closed diagnosis loop (issue 3, section 2 steps 3-4): find, trace, add, repeat.
+"""The closed diagnosis loop: find, trace, add, re-simulate, compare (issue 13).
 
-:func:`diagnose` starts from the geometry-only model (predicted = true distance),
-so the residual is ``measured - true``.  Each step
+:func:`diagnose` starts from a range model (geometry only by default:
+predicted = true distance; or a ``--model`` config, possibly with the simulator
+itself as the model), so the residual is ``measured - predicted``.  Each step
 
-1. ranks the candidate covariates of the current residual
-   (:func:`uwbml.diagnosis.structure.rank_covariates`) and stops when none
-   ``explains`` a significant share;
-2. fits the library effects (:func:`uwbml.diagnosis.attribution.fit_best_effect`)
-   with the top explaining covariates, and stops when the chosen fit does not
-   lower the group-CV RMSE below the zero-offset baseline;
-3. scores the step out of sample: the chosen effect is refitted on the training
-   groups of every fold (the same :func:`cv_groups` groups, never random rows) and
-   predicts the held-out groups; the step's metrics are those of ``measured - true``
-   minus the sum of every step's held-out predictions so far;
-4. subtracts the full-data fit's prediction from the residual and repeats.
+1. **finds** structure in the current residual
+   (:func:`uwbml.diagnosis.structure.rank_structure`: single covariates,
+   covariate x grouping interactions, 2-D structure over the tag position,
+   change points in time; out of sample against permutation nulls);
+2. **traces** it: every hypothesis of the mechanism x scope space
+   (:mod:`uwbml.diagnosis.hypotheses`, plus the smooth curves the search points
+   at) is scored by group cross-validation, chosen by the one-SE parsimony rule,
+   and labelled ``library`` / ``ambiguous`` (rivals that fit as well, with their
+   evidence) / ``unexplained`` (:mod:`uwbml.diagnosis.attribution`);
+3. **adds** it: the hypotheses chosen so far are refitted jointly (backfitting,
+   :data:`BACKFIT_PASSES` sweeps) and written as registered simulator effects into
+   the model; the next residual is that of the written model;
+4. **re-simulates and compares**: for every CV fold the hypotheses are refitted on
+   the training groups, written as a model, and that model is re-run through the
+   simulator at the held-out rows' geometries and conditions
+   (:func:`uwbml.diagnosis.model.resimulate`); the step's RMSE / MAE / P95 are those
+   of ``measured - re-simulated`` over the held-out rows;
+5. stops when nothing explains, the best hypothesis lowers the CV RMSE by less than
+   :data:`MIN_STEP_GAIN`, or ``max_steps``.
 
-Rows without ground truth (or without a measurement) are counted in
-``report["excluded_rows"]`` and left out of the residual analysis.
+The report carries the data's own noise floor (:func:`uwbml.diagnosis.noise.noise_floor`),
+``final["ratio_to_noise"]`` and the ``verdict``: ``closed`` when the final RMSE is within
+:data:`CLOSED_RATIO` of the floor, else ``open`` with ``remaining`` saying where the
+unexplained error lives.  Rows without ground truth are counted in ``excluded_rows``.
 """
 
 from __future__ import annotations
@@ -30,24 +41,38 @@ from sklearn.model_selection import GroupKFold
 from uwbml.io.derived import range_error_m
 from uwbml.rng import RNGLike, as_generator
 
-from .attribution import fit_best_effect
-from .model import RangeModel, effect_spec, model_covariates, predict_offsets, simulated_errors
-from .structure import candidate_covariates, cv_groups, rank_covariates
+from .attribution import attribute, rival_evidence, structure_candidates
+from .hypotheses import (
+    BACKFIT_FULL_PASSES,
+    BACKFIT_PASSES,
+    Combination,
+    Design,
+    backfit,
+    cross_validate_combination,
+    enumerate_hypotheses,
+    hypothesis_spec,
+    n_params,
+    select,
+)
+from .model import RangeModel, model_covariates, predict_offsets, resimulate, simulated_errors
+from .noise import noise_floor
+from .structure import candidate_covariates, cv_groups, rank_structure
 
-__all__ = ["diagnose", "metrics", "model_effects", "TOP_COVARIATES", "REMAINING_TOP"]
+__all__ = ["diagnose", "metrics", "model_effects", "CLOSED_RATIO", "MIN_STEP_GAIN", "REMAINING_TOP"]
 
-#: explaining covariates handed to fit_best_effect per step
-TOP_COVARIATES = 3
 #: rows of ``remaining_structure``
 REMAINING_TOP = 10
-#: when no single covariate explains, a library effect is still added if it lowers the
-#: group-CV RMSE by at least this fraction (structure in a combination of covariates,
-#: e.g. the ground two-ray term of heights and distance)
+#: when nothing in the structure search explains, a hypothesis is still added if it lowers the
+#: group-CV RMSE by at least this fraction (structure in a combination of covariates, e.g. the
+#: ground two-ray term of heights and distance)
 LIBRARY_MIN_GAIN = 0.03
-#: every step must lower the group-CV RMSE of the residual by at least this fraction
-#: (i.e. explain about 4 % of the remaining variance): the parsimony floor that stops
-#: the loop adding ever smaller tabulated corrections
+#: every step must lower the group-CV RMSE of the residual by at least this fraction (about 4 %
+#: of the remaining variance): the floor that keeps the loop from stacking ever smaller terms
 MIN_STEP_GAIN = 0.02
+#: the loop is ``closed`` when the final RMSE is at most this multiple of the noise floor
+CLOSED_RATIO = 1.3
+#: rows used by :func:`confounders`
+CONFOUNDER_ROWS = 5000
 
 
 def metrics(err: np.ndarray) -> dict[str, float]:
@@ -65,18 +90,19 @@ def model_effects(model: RangeModel) -> list[dict[str, Any]]:
     return [dict(e) for e in model.effects]
 
 
-def _label(model: RangeModel, name: str) -> str:
-    labels = set(model.labels)
-    if name not in labels:
-        return name
-    k = 2
-    while f"{name}_{k}" in labels:
-        k += 1
-    return f"{name}_{k}"
-
-
-#: rows used by :func:`confounders`
-CONFOUNDER_ROWS = 5000
+def _labels(model: RangeModel, specs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``specs`` with a ``label`` where a name is already taken (by the start model or an earlier spec)."""
+    taken = set(model.labels)
+    out = []
+    for spec in specs:
+        name, k = spec["name"], 2
+        label = name
+        while label in taken:
+            label = f"{name}_{k}"
+            k += 1
+        taken.add(label)
+        out.append({**spec, "label": label} if label != name else dict(spec))
+    return out
 
 
 def confounders(cands: pd.DataFrame, name: str, *, codes: np.ndarray | None = None, exclude=(), top: int = 3,
@@ -91,8 +117,7 @@ def confounders(cands: pd.DataFrame, name: str, *, codes: np.ndarray | None = No
     the others (``joint_r2``; near 1: ``name`` is a function of the others).
     With CV group ``codes``, ``within_group_share`` is the share of the variance of
     ``name`` inside the groups (near 0: a group-level covariate, whose flexible fit
-    interpolates between neighbouring groups).  Columns in ``exclude`` (e.g. the
-    group column itself) are not candidates.
+    interpolates between neighbouring groups).
 
     Returns
     -------
@@ -101,6 +126,7 @@ def confounders(cands: pd.DataFrame, name: str, *, codes: np.ndarray | None = No
     """
     from sklearn.ensemble import HistGradientBoostingRegressor
     from sklearn.model_selection import KFold, cross_val_predict
+    from threadpoolctl import threadpool_limits
 
     gen = as_generator(rng)
     if name not in cands.columns:
@@ -147,15 +173,17 @@ def confounders(cands: pd.DataFrame, name: str, *, codes: np.ndarray | None = No
                           for o in feats})
         ok = xv.notna().to_numpy()
         yv = xv.to_numpy(float)[ok]
-        pred = cross_val_predict(HistGradientBoostingRegressor(max_iter=100, random_state=0), X.to_numpy()[ok], yv,
-                                 cv=KFold(3, shuffle=True, random_state=0))
+        # one OpenMP thread: a multi-threaded fit beside other busy processes was seen to take 10x longer
+        with threadpool_limits(limits=1, user_api="openmp"):
+            pred = cross_val_predict(HistGradientBoostingRegressor(max_iter=100, random_state=0), X.to_numpy()[ok],
+                                     yv, cv=KFold(3, shuffle=True, random_state=0))
         var = float(np.var(yv))
         joint = float(1.0 - np.mean((yv - pred) ** 2) / var) if var > 0 else None
     return {"covariate": name, "joint_r2": joint, "within_group_share": within, "top": assoc[:top]}
 
 
 def level_reference(params: dict[str, Any], devices: np.ndarray) -> dict[str, Any] | None:
-    """A fitted level-bias curve beside the registered APS011 table (``rsl_bias``) of the device.
+    """A fitted global level curve (knots, values) beside the registered APS011 table of the device.
 
     Only when every row is one registered device that ``rsl_bias`` covers; the
     comparison removes each curve's mean (a constant is an antenna-delay offset,
@@ -188,9 +216,40 @@ def _remaining(ranked: pd.DataFrame | None) -> list[dict[str, Any]]:
         return []
     top = ranked.sort_values("r2_oos", ascending=False).head(REMAINING_TOP)
     return [
-        {"covariate": str(r.covariate), "score": float(r.r2_oos), "explains": bool(r.explains)}
+        {"covariate": str(r.covariate), "structure": str(r.structure), "by": str(r.by), "score": float(r.r2_oos),
+         "null_p95": float(r.null_p95), "explains": bool(r.explains)}
         for r in top.itertuples()
     ]
+
+
+def _where_it_lives(e: np.ndarray, codes: np.ndarray, how: str, floor: float, ranked: pd.DataFrame | None) -> dict:
+    """Variance decomposition of the final held-out residual and the structure still found."""
+    var = float(np.mean(e**2))
+    gm = pd.Series(e).groupby(codes).transform("mean").to_numpy()
+    between = float(np.mean(gm**2))
+    within = float(np.mean((e - gm) ** 2))
+    noise = floor**2 if np.isfinite(floor) else float("nan")
+    out = {"mse_m2": var, "between_groups_share": between / var if var > 0 else 0.0,
+           "within_groups_share": within / var if var > 0 else 0.0,
+           "noise_share": min(noise / var, 1.0) if var > 0 and np.isfinite(noise) else None, "groups": how}
+    found = [] if ranked is None or ranked.empty else [
+        r for r in ranked[ranked["explains"]].head(3).itertuples()]
+    words = [f"Of the final mean squared error ({var:.3g} m^2), {out['between_groups_share']:.0%} is between "
+             f"the CV groups ({how}: a constant error per group that no covariate predicts for a held-out group) "
+             f"and {out['within_groups_share']:.0%} inside them"]
+    if out["noise_share"] is not None:
+        words[0] += f"; the measurement noise (floor {floor:.3g} m) accounts for {out['noise_share']:.0%} of the total"
+    words[0] += "."
+    if found:
+        words.append("Structure still found (out of sample, above its permutation null, but under the step "
+                     "threshold or not traced): " + "; ".join(
+                         f"{r.structure} {r.covariate}{' by ' + r.by if r.by else ''} (R^2 {r.r2_oos:.3f})"
+                         for r in found) + ".")
+    else:
+        words.append("No covariate, interaction, spatial or change-point structure is left above its "
+                     "permutation null.")
+    out["text"] = " ".join(words)
+    return out
 
 
 def _excluded(df: pd.DataFrame, y: np.ndarray) -> dict[str, Any]:
@@ -206,30 +265,29 @@ def _excluded(df: pd.DataFrame, y: np.ndarray) -> dict[str, Any]:
 
 
 def _with_session_time(df: pd.DataFrame) -> pd.DataFrame:
-    """Add ``time_in_session_s`` (time since the session's first row) when sessions differ.
-
-    Absolute ``time_s`` of a held-out session lies outside the training sessions'
-    range, so a drift that restarts with every session cannot be found by session CV
-    from ``time_s`` alone.
-    """
+    """Add ``time_in_session_s`` (time since the session's first row) when sessions differ."""
     if "time_s" not in df.columns or "session" not in df.columns or df["session"].nunique() < 2:
         return df
     t = pd.to_numeric(df["time_s"], errors="coerce")
     return df.assign(time_in_session_s=t - t.groupby(df["session"].astype(str)).transform("min"))
 
 
+def _specs(model: RangeModel, hyps, params) -> list[dict[str, Any]]:
+    return _labels(model, [hypothesis_spec(h, p) for h, p in zip(hyps, params, strict=True)])
+
+
 def diagnose(
     df: pd.DataFrame,
     *,
     model: RangeModel | None = None,
-    max_steps: int = 5,
+    max_steps: int = 6,
     groups: str | None = None,
     rng: RNGLike = 0,
-    penalty_m: float = 0.002,
     n_permutations: int = 20,
     n_splits: int = 5,
+    max_rows: int = 20000,
 ) -> dict[str, Any]:
-    """Run the find-trace-add loop on measured ranges with ground truth.
+    """Run the find-trace-add-re-simulate loop on measured ranges with ground truth.
 
     Parameters
     ----------
@@ -242,28 +300,33 @@ def diagnose(
     max_steps : int
         Most effects added.
     groups : str or None
-        CV group column (:func:`cv_groups`); ``None``: ``session``, else tag geometry.
+        CV group column; ``None``: :func:`cv_groups` chooses (sessions of static
+        geometries, time blocks of sessions with a moving tag, else tag geometry).
     rng : Generator, int or None
-        Seeds the rankings' permutations and subsamples.
-    penalty_m : float
-        Parsimony penalty per parameter passed to :func:`fit_best_effect`.
+        Seeds the structure search's permutations and the row subsample.
     n_permutations, n_splits : int
-        Permutations of the ranking's null and GroupKFold folds.
+        Permutations of the structure search's null and GroupKFold folds.
+    max_rows : int
+        Rows the structure search and the fits use (a seeded subsample); every row
+        is re-simulated and scored.
 
     Returns
     -------
     dict
-        The ``report.json`` shape of issue 3: ``n_rows``, ``target``
-        (``"range_error_m"``), ``baseline`` (the starting model's error),
-        ``steps`` (effect, covariates, params, explained, rmse_m, mae_m,
-        p95_abs_m, plus the registered ``model_effect`` it became and cv/r2
-        diagnostics), ``final``, ``remaining_structure`` ({covariate, score =
-        r2_oos}), and also ``geometry_only`` (error of predicted = true distance),
-        ``excluded_rows``, ``model_effects`` (the updated model's effects list),
-        ``stop_reason``, ``cv_groups``, ``notes``.  Key ``_model`` holds the updated
-        :class:`RangeModel` and ``_trace`` the kept row index and the residual
-        before each step and after the last (neither is JSON; the report writer
-        writes ``model.yaml`` and the figures from them).
+        ``n_rows``, ``target`` (``"range_error_m"``), ``baseline`` (the starting
+        model's error), ``steps`` (per step: ``effect`` (the hypothesis key),
+        ``mechanism``, ``scope``, ``covariates``, ``params``, ``explained`` in
+        {library, ambiguous, unexplained}, ``alternatives``, ``evidence``,
+        ``rmse_m`` / ``mae_m`` / ``p95_abs_m`` of the re-simulated model on held-out
+        groups, ``fitted_rmse_m`` (the fitted-offset fast path), ``model_effect``,
+        ``config_vs_fit_max_abs_m``, ``cv_rmse_m``, ``cv_rmse_before_m``,
+        ``n_params``, ``top_structure``), ``final`` (+ ``ratio_to_noise``),
+        ``noise_floor_m``, ``noise_floor`` (method, pairs, robust estimate),
+        ``verdict`` (``closed`` / ``open``), ``remaining`` (where the unexplained
+        error lives, with ``text``), ``remaining_structure``, ``geometry_only``,
+        ``excluded_rows``, ``model_effects``, ``stop_reason``, ``cv_groups``,
+        ``notes``.  ``_model`` holds the updated :class:`RangeModel` and ``_trace``
+        the row index and the held-out residual before each step and after the last.
 
     Raises
     ------
@@ -287,110 +350,224 @@ def diagnose(
         )
     work = _with_session_time(df.loc[ok])
     y_geom = y_all[ok]
+    n = len(work)
     cands, _ = candidate_covariates(work.assign(range_error_m=y_geom))
     if cands.shape[1] == 0:
         raise ValueError(
-            f"every covariate is constant over the {len(work)} rows with ground truth: nothing can "
+            f"every covariate is constant over the {n} rows with ground truth: nothing can "
             "explain the residual (need varying anchors, tags, sessions, geometry, power or time)"
         )
-    gcol = groups or "session"
-    codes, how = cv_groups(work, gcol)
-    n_groups = np.unique(codes).size
-    folds = list(GroupKFold(n_splits=min(n_splits, n_groups)).split(y_geom, groups=codes))
+    try:
+        codes, how = cv_groups(work, groups)
+    except ValueError as exc:
+        raise ValueError(f"diagnose cannot hold anything out: {exc}") from None
+    # the structure search and every fit use the same groups
+    gcol = "_uwbml_cv_group"
+    work = work.assign(**{gcol: codes})
+    folds = list(GroupKFold(n_splits=min(n_splits, np.unique(codes).size)).split(y_geom, groups=codes))
+    fit_rows = np.arange(n) if n <= max_rows else np.sort(gen.choice(n, size=max_rows, replace=False))
 
     cov = model_covariates(work)
     simulated = None if model.simulate is None else simulated_errors(model.simulate, work)
+    if simulated is not None:
+        # the simulator's own predicted error is a covariate: a scale of it (or a curve) says the
+        # simulator over- or under-predicts the multipath bias, and where
+        cov["simulated_error_m"] = simulated[0]
+    design = Design(cov)
     start_off, notes = predict_offsets(model, work, covariates=cov, simulated=simulated)
     y = y_geom - start_off  # measured - predicted by the starting model
     baseline = metrics(y)
+    floor_raw = noise_floor(work, y_geom)
     resid = y.copy()
-    oos_total = np.zeros(len(y))
-    trace = [resid.copy()]
+    oos = y.copy()
+    fitted_total = np.zeros(n)  # the fast path: sum of each step's held-out fitted offsets
+    trace = [y.copy()]
+    hyps: list = []
     steps: list[dict[str, Any]] = []
     ranked = None
     stop = f"max_steps={max_steps} reached"
 
     def rank(r):
-        return rank_covariates(work.assign(range_error_m=r), groups=gcol, rng=gen,
-                               n_permutations=n_permutations, n_splits=n_splits)
+        return rank_structure(work.assign(range_error_m=r), groups=gcol, rng=gen, n_permutations=n_permutations,
+                              n_splits=n_splits, max_rows=max_rows)
 
+    def resimulated_oos(hs) -> np.ndarray:
+        """measured - re-simulated model, every row predicted by the model fitted on the other groups."""
+        e = np.empty(n)
+        for tr, te in folds:
+            p, _ = backfit(hs, design, y, tr[np.isin(tr, fit_rows)], BACKFIT_PASSES, BACKFIT_FULL_PASSES)
+            m = RangeModel([*model.effects, *_specs(model, hs, p)], model.device, model.base, model.source,
+                           model.simulate)
+            sim_te = None if simulated is None else (simulated[0][te], simulated[1])
+            off, _ = resimulate(m, work.iloc[te], covariates=cov.iloc[te].reset_index(drop=True), simulated=sim_te)
+            e[te] = y_geom[te] - off
+        return e
+
+    def written(hs):
+        """Backfit ``hs`` on the fit rows, write them into the model, and the written model's residual."""
+        params, preds = backfit(hs, design, y, fit_rows, BACKFIT_PASSES, BACKFIT_FULL_PASSES)
+        specs = _specs(model, hs, params)
+        m = RangeModel([*model.effects, *specs], model.device, model.base, model.source, model.simulate)
+        off, step_notes = predict_offsets(m, work, covariates=cov, simulated=simulated)
+        notes.extend(x for x in step_notes if x not in notes)
+        r = y_geom - off  # the residual of the written config itself
+        mismatch = float(np.max(np.abs(r - (y - np.sum(preds, axis=0))))) if n else 0.0
+        return params, specs, m, r, mismatch
+
+    # ---- forward search: find, trace, add ----
+    found: list[dict[str, Any]] = []
+    candidates: tuple[list, list] = ([], [])  # smooth curves and tabulated columns seen (for the revision)
     for _ in range(max_steps):
         ranked = rank(resid)
         expl = ranked[ranked["explains"]]
-        if expl.empty:
-            # no single covariate: a library effect of several (heights x distance, ...) may still fit
-            fit = fit_best_effect(work, resid, groups=groups, penalty_m=penalty_m, rng=gen,
-                                  n_splits=n_splits, flexible=False)
-            if not fit.cv_rmse_m < (1.0 - LIBRARY_MIN_GAIN) * fit.baseline_cv_rmse_m:
-                stop = ("no remaining covariate explains a significant share of the residual, and no library "
-                        f"effect lowers the CV RMSE by {LIBRARY_MIN_GAIN:.0%} (best: {fit.effect}, "
-                        f"{fit.cv_rmse_m:.4g} vs {fit.baseline_cv_rmse_m:.4g} m)")
-                break
-            top = [c for c in fit.covariates if c] or [str(ranked["covariate"].iloc[0])]
-            top_r2 = float("nan")
-        else:
-            top = [str(c) for c in expl["covariate"].head(TOP_COVARIATES)]
-            top_r2 = float(expl["r2_oos"].iloc[0])
-            fit = fit_best_effect(work, resid, groups=groups, top_covariates=top, penalty_m=penalty_m,
-                                  rng=gen, n_splits=n_splits)
-        if not fit.cv_rmse_m < (1.0 - MIN_STEP_GAIN) * fit.baseline_cv_rmse_m:
-            stop = (f"best fit ({fit.effect}) does not lower the CV RMSE by {MIN_STEP_GAIN:.0%} "
-                    f"({fit.cv_rmse_m:.4g} vs {fit.baseline_cv_rmse_m:.4g} m)")
-            break  # the ranking above is still the remaining structure
-        oos_total += fit.cv_predict(work, resid, folds)
-        spec = effect_spec(fit, work)
-        label = _label(model, spec["name"])
-        if label != spec["name"]:
-            spec["label"] = label
-        expected = resid - fit.predict(work)
-        model = model.with_effect(spec)
-        off, step_notes = predict_offsets(model, work, covariates=cov, simulated=simulated)
-        resid = y_geom - off  # the residual of the written config itself
-        mismatch = float(np.max(np.abs(resid - expected))) if len(resid) else 0.0
-        notes.extend(n for n in step_notes if n not in notes)
-        trace.append(resid.copy())
-        if fit.explained == "unexplained":
-            conf = (confounders(cands, fit.covariates[0], codes=codes, exclude=(gcol,), rng=gen)
-                    if fit.covariates else None)
-            if (conf is not None and conf["joint_r2"] is not None and conf["joint_r2"] > 0.9
-                    and conf["within_group_share"] is not None and conf["within_group_share"] < 0.05):
-                notes.append(
-                    f"step {len(steps) + 1}: {fit.covariates[0]} hardly varies inside a CV group "
-                    f"({conf['within_group_share']:.1%} of its variance) and is {conf['joint_r2']:.0%} determined by "
-                    f"the other covariates (most associated: {', '.join(r['covariate'] for r in conf['top'])}); its "
-                    "flexible fit interpolates between neighbouring groups and may stand for them"
-                )
-        else:
-            conf = None
-        ref = level_reference(fit.params, work["device"].to_numpy()) if (
-            fit.effect == "level_bias" and "device" in work.columns) else None
-        steps.append(
-            {"effect": fit.effect, "covariates": list(fit.covariates), "params": fit.params,
-             "explained": fit.explained, **metrics(y - oos_total),
-             "model_effect": spec, "config_vs_fit_max_abs_m": mismatch,
-             "top_covariate": top[0], "top_r2_oos": top_r2,
-             "cv_rmse_m": fit.cv_rmse_m, "cv_rmse_before_m": fit.baseline_cv_rmse_m,
-             "n_params": fit.n_params, **({"confounders": conf} if conf is not None else {}),
-             **({"reference": ref} if ref is not None else {})}
-        )
+        smooth, tab = structure_candidates(ranked)
+        candidates = (list(dict.fromkeys(candidates[0] + smooth)), list(dict.fromkeys(candidates[1] + tab)))
+        # a hypothesis already in the model is refitted by the backfitting; it cannot be a new step
+        space = [hh for hh in enumerate_hypotheses(design, smooth=smooth, tabulated=tab) if hh not in hyps]
+        att = attribute(design, resid, folds, fit_rows=fit_rows, hypotheses=space)
+        chosen, zero = att["selection"]["chosen"], att["zero"]
+        gain = 1.0 - chosen.cv_rmse_m / zero.cv_rmse_m if zero.cv_rmse_m > 0 else 0.0
+        if expl.empty and gain < LIBRARY_MIN_GAIN:
+            stop = ("no remaining structure explains a significant share of the residual, and no hypothesis "
+                    f"lowers the CV RMSE by {LIBRARY_MIN_GAIN:.0%} (best: {chosen.hypothesis.key}, "
+                    f"{chosen.cv_rmse_m:.4g} vs {zero.cv_rmse_m:.4g} m)")
+            break
+        if gain < MIN_STEP_GAIN:
+            stop = (f"best hypothesis ({chosen.hypothesis.key}) does not lower the CV RMSE by {MIN_STEP_GAIN:.0%} "
+                    f"({chosen.cv_rmse_m:.4g} vs {zero.cv_rmse_m:.4g} m)")
+            break
+        top = expl.iloc[0] if not expl.empty else None
+        found.append({"h": chosen.hypothesis, "att": att, "residual": resid, "top": top})
+        hyps.append(chosen.hypothesis)
+        resid = written(hyps)[3]
     else:
         ranked = rank(resid)
 
-    final = {k: steps[-1][k] for k in ("rmse_m", "mae_m", "p95_abs_m")} if steps else dict(baseline)
+    # ---- revision: each step re-chosen with the others in the model (an early choice made while
+    # a later effect was still unmodelled -- an anchor position error standing for part of a region
+    # bias -- is swapped for what fits once that effect is in; a step the others make redundant goes)
+    revisions: list[dict[str, Any]] = []
+
+    def joint(hs):  # the joint group-CV score of hypotheses backfitted together
+        return cross_validate_combination(Combination(tuple(hs)), design, y, folds, fit_rows=fit_rows)
+
+    if len(found) > 1:
+        current = joint([f["h"] for f in found])
+        j = 0
+        while j < len(found) and len(found) > 1:
+            others = [f["h"] for i, f in enumerate(found) if i != j]
+            old = found[j]["h"]
+            without = joint(others)
+            if 1.0 - current.cv_rmse_m / without.cv_rmse_m < MIN_STEP_GAIN:  # the others make it redundant
+                revisions.append({"step": j + 1, "dropped": old.key, "cv_rmse_with_m": current.cv_rmse_m,
+                                  "cv_rmse_without_m": without.cv_rmse_m})
+                found.pop(j)
+                current = without
+                continue
+            _, preds_o = backfit(others, design, y, fit_rows, BACKFIT_PASSES, BACKFIT_FULL_PASSES)
+            r_j = y - np.sum(preds_o, axis=0)
+            space = [hh for hh in enumerate_hypotheses(design, smooth=candidates[0], tabulated=candidates[1])
+                     if hh not in others]
+            att = attribute(design, r_j, folds, fit_rows=fit_rows, hypotheses=space)
+            cand = att["selection"]["chosen"].hypothesis
+            if cand != old:
+                swapped = joint(others[:j] + [cand] + others[j:])
+                if select([current, swapped])["chosen"] is swapped:  # better jointly, or as good and simpler
+                    revisions.append({"step": j + 1, "replaced": old.key, "by": cand.key,
+                                      "cv_rmse_before_m": current.cv_rmse_m, "cv_rmse_after_m": swapped.cv_rmse_m})
+                    found[j] = {**found[j], "h": cand, "att": att, "residual": r_j}
+                    current = swapped
+                    j += 1
+                    continue
+            if cand == old:
+                found[j] = {**found[j], "att": att, "residual": r_j}
+            j += 1
+        hyps = [f["h"] for f in found]
+        if revisions:
+            resid = written(hyps)[3]
+            ranked = rank(resid)
+
+    # ---- re-simulate and compare: every step's model re-run on held-out groups ----
+    for k, f in enumerate(found, 1):
+        h, att = f["h"], f["att"]
+        sel, zero = att["selection"], att["zero"]
+        chosen = sel["chosen"]
+        params, specs, model_now, resid_k, mismatch = written(hyps[:k])
+        fitted_total = fitted_total + chosen.oos
+        oos_before = oos
+        oos = resimulated_oos(hyps[:k])
+        trace.append(oos.copy())
+        explained = att["explained"]
+        evidence = rival_evidence(h, sel["rivals"], design, f["residual"], fit_rows) if sel["rivals"] else []
+        top = f["top"]
+        step = {
+            "effect": h.key, "mechanism": h.mechanism, "scope": h.scope, "covariates": h.covariates,
+            "params": params[-1], "explained": explained,
+            "alternatives": sel["alternatives"], "evidence": evidence,
+            **metrics(oos), "fitted_rmse_m": float(np.sqrt(np.mean((y - fitted_total) ** 2))),
+            "model_effect": specs[-1], "config_vs_fit_max_abs_m": mismatch,
+            "top_structure": None if top is None else {"structure": str(top.structure), "covariate": str(top.covariate),
+                                                       "by": str(top.by), "r2_oos": float(top.r2_oos)},
+            "top_covariate": None if top is None else str(top.covariate),
+            "cv_rmse_m": chosen.cv_rmse_m, "cv_rmse_before_m": zero.cv_rmse_m,
+            "rmse_before_m": float(np.sqrt(np.mean(oos_before**2))),
+            "n_params": n_params(h, params[-1], design),
+        }
+        comb = sel.get("combination")
+        if comb is not None:
+            other = [p.key for p in comb.hypothesis.parts if p != h]
+            step["chosen_as_part_of"] = {"key": comb.hypothesis.key, "cv_rmse_m": comb.cv_rmse_m,
+                                         "n_params": comb.n_params, "other_parts": other}
+        if explained == "unexplained" and h.covariate:
+            conf = confounders(cands, h.covariate, codes=codes, exclude=(gcol,), rng=gen)
+            step["confounders"] = conf
+            if (conf["joint_r2"] is not None and conf["joint_r2"] > 0.9 and conf["within_group_share"] is not None
+                    and conf["within_group_share"] < 0.05):
+                notes.append(
+                    f"step {k}: {h.covariate} hardly varies inside a CV group "
+                    f"({conf['within_group_share']:.1%} of its variance) and is {conf['joint_r2']:.0%} determined by "
+                    f"the other covariates (most associated: {', '.join(r['covariate'] for r in conf['top'])}); its "
+                    "curve interpolates between neighbouring groups and may stand for them")
+        if h.mechanism == "level" and h.scope == "global" and "device" in work.columns:
+            ref = level_reference({"knots_dbm": list(h.get("knots")), "values_m": params[-1]["default"]},
+                                  work["device"].to_numpy())
+            if ref is not None:
+                step["reference"] = ref
+        steps.append(step)
+        resid = resid_k
+
+    final_model = model if not steps else model_now
+    # every step's record carries the final (backfitted) parameters of its effect
+    for s, spec in zip(steps, model_effects(final_model)[len(model.effects):], strict=True):
+        s["model_effect"] = spec
+    final = dict(metrics(oos)) if steps else dict(baseline)
+    # the floor from the final model's residual: effects it explains that change between consecutive
+    # ranges (a curve of a jittery covariate) are removed; the model-free estimate is kept beside it
+    floor = noise_floor(work, resid) if steps else dict(floor_raw)
+    floor["of"] = "residual of the final model" if steps else "measured - starting model"
+    floor["geometry_only_m"] = floor_raw["noise_floor_m"]
+    fl = floor["noise_floor_m"]
+    final["ratio_to_noise"] = float(final["rmse_m"] / fl) if np.isfinite(fl) and fl > 0 else None
+    verdict = "closed" if final["ratio_to_noise"] is not None and final["ratio_to_noise"] <= CLOSED_RATIO else "open"
     return {
-        "n_rows": int(len(work)),
+        "n_rows": int(n),
         "target": "range_error_m",
         "baseline": baseline,
         "steps": steps,
         "final": final,
+        "noise_floor_m": fl if np.isfinite(fl) else None,
+        "noise_floor": floor,
+        "verdict": verdict,
+        "remaining": _where_it_lives(oos, codes, how, fl, ranked),
         "remaining_structure": _remaining(ranked),
         "geometry_only": metrics(y_geom),
-        "start_model": {"source": model.source, "effects": len(model.effects) - len(steps)},
+        "start_model": {"source": model.source, "effects": len(model.effects), "simulate": model.simulate is not None},
         "excluded_rows": excluded,
-        "model_effects": model_effects(model),
+        "model_effects": model_effects(final_model),
         "stop_reason": stop,
+        "revisions": revisions,
         "cv_groups": how,
         "notes": notes,
-        "_model": model,
+        "_model": final_model,
         "_trace": {"index": work.index, "residuals": trace},
     }

@@ -24,9 +24,10 @@ Effects with per-measurement randomness (``empirical_error``,
 ``timestamp_quantisation`` noise, ...) add one seeded draw, not their mean: keep
 them out of a model meant to predict ranges.
 
-:func:`effect_spec` turns a diagnosis step (:class:`~uwbml.diagnosis.attribution.EffectFit`)
-into the registered effect that reproduces it, so the loop's residual after each
-step is computed from the written config itself.
+:func:`uwbml.diagnosis.hypotheses.hypothesis_spec` turns a diagnosis step into the
+registered effect that reproduces it, so the loop's residual after each step is
+computed from the written config itself, and :func:`resimulate` re-runs a model
+through the simulator at measured geometries and conditions.
 """
 
 from __future__ import annotations
@@ -46,10 +47,9 @@ from uwbml.io.derived import derived_columns
 from uwbml.sim.effects import apply_effects, build_effects
 from uwbml.sim.links import LinkBatch
 
-from .attribution import EffectFit
 from .structure import _expand_diag, _is_scalar_column
 
-__all__ = ["RangeModel", "load_range_model", "model_covariates", "predict_offsets", "effect_spec"]
+__all__ = ["RangeModel", "load_range_model", "model_covariates", "predict_offsets", "resimulate"]
 
 #: device profile used for rows whose device id is not registered (only ground_two_ray reads it)
 FALLBACK_DEVICE = "dw1000"
@@ -246,6 +246,57 @@ def predict_offsets(
     return out + sim_off, notes
 
 
+def resimulate(
+    model: RangeModel, df: pd.DataFrame, *, covariates: pd.DataFrame | None = None,
+    simulated: tuple[np.ndarray, list[str]] | None = None, rng: int = 0,
+) -> tuple[np.ndarray, list[str]]:
+    """Re-run the model through the simulator at the rows' geometries and conditions.
+
+    Every row becomes a link (its anchor and tag positions, ids, session, time,
+    condition and measured covariates) and is simulated with the model's effects:
+    in the simulator's ``ideal`` mode (a perfect channel and chip: ``measured =
+    true + effects``), plus, for a ``simulate:`` model, the simulated channel and
+    detector error of the row's geometry (:func:`simulated_errors`; pass it as
+    ``simulated`` to reuse one simulation -- the channel does not depend on the
+    range-domain effects, which are added after the detector).  The same numbers
+    as :func:`predict_offsets` (its fast path) up to the simulator clipping
+    negative ranges to 0.
+
+    Returns
+    -------
+    offsets : ndarray of shape (len(df),)
+        ``re-simulated measured - true`` distance (m).
+    notes : list of str
+    """
+    from uwbml.devices import get_device
+    from uwbml.sim.config import SimulationConfig
+    from uwbml.sim.simulator import simulate_links
+
+    n = len(df)
+    if model.simulate is None:
+        sim_off, notes = np.zeros(n), []
+    else:
+        sim_off, notes = simulated if simulated is not None else simulated_errors(model.simulate, df)
+        notes = list(notes)
+    if not model.effects or n == 0:
+        return sim_off, notes
+    cov = model_covariates(df) if covariates is None else covariates
+    dev_col = df["device"].astype(str).to_numpy() if "device" in df.columns else np.full(n, model.device or FALLBACK_DEVICE)
+    out = np.zeros(n)
+    for dev_id in np.unique(dev_col):  # one simulator call per device
+        rows = np.flatnonzero(dev_col == dev_id)
+        try:
+            dev = get_device(dev_id)
+        except Exception:
+            dev = get_device(model.device or FALLBACK_DEVICE)
+            notes.append(f"{rows.size} rows of unregistered device {dev_id!r} re-simulated with the {dev.id!r} profile")
+        links = _links(df.iloc[rows], cov.iloc[rows].reset_index(drop=True))
+        cfg = SimulationConfig(mode="ideal", devices=(dev.id,), effects=tuple(model.effects), store_cir=False)
+        table = simulate_links(links, dev, rng, config=cfg).table
+        out[rows] = table.column("measured_distance_m").to_numpy() - links.true_distance_m
+    return out + sim_off, notes
+
+
 def cir_setup(spec: str | Path | Mapping[str, Any] | None):
     """The :class:`~uwbml.diagnosis.cir_level.CirSetup` of a ``simulate.setup`` entry.
 
@@ -307,65 +358,3 @@ def simulated_errors(sim: Mapping[str, Any], df: pd.DataFrame) -> tuple[np.ndarr
     if lost.any():
         notes.append(f"{int(lost.sum())} of {len(geo)} geometries gave no simulated link (or lack positions): predicted 0")
     return np.nan_to_num(mean)[codes], notes
-
-
-# ---- diagnosis step -> registered effect ----------------------------------------------
-
-_OFFSET_KEYS = {"anchor_id": "per_anchor_m", "tag_id": "per_tag_m", "device": "per_device_m"}
-
-
-def effect_spec(fit: EffectFit, df: pd.DataFrame, *, label: str | None = None) -> dict[str, Any]:
-    """The registered effect (``{name, params[, label]}``) that reproduces ``fit.predict(df)``.
-
-    ``df`` is the frame the effect was fitted on (session start times of a time drift
-    are taken from it).
-    """
-    eff, p = fit.effect, fit.params
-    if eff == "constant_offset" and "offsets" not in p:
-        spec = {"name": "constant_offset", "params": {"offset_m": float(p["offset"])}}
-    elif eff == "constant_offset" and p["column"] in _OFFSET_KEYS:
-        mu = float(p["default"])
-        spec = {"name": "constant_offset",
-                "params": {"offset_m": mu, _OFFSET_KEYS[p["column"]]: {k: float(v) - mu for k, v in p["offsets"].items()}}}
-    elif eff == "nlos_bias":
-        spec = {"name": "condition_bias",
-                "params": {"per_condition_m": {k: float(v) for k, v in p["offsets"].items()}, "default_m": float(p["default"])}}
-    elif eff == "range_scale":
-        params: dict[str, Any] = {"factor": 1.0 + float(p["k"])}
-        if "k_per_level" in p:
-            params["per_device"] = {k: 1.0 + float(v) for k, v in p["k_per_level"].items()}
-        spec = {"name": "scale_error", "params": params}
-    elif eff == "level_bias":
-        spec = {"name": "level_bias",
-                "params": {"covariate": "rx_power_dbm", "knots_dbm": [float(v) for v in p["knots_dbm"]],
-                           "values_m": [float(v) for v in p["values_m"]]}}
-    elif eff == "time_drift":
-        t = pd.to_numeric(df["time_s"], errors="coerce")
-        sess = df["session"].astype(str) if "session" in df.columns else pd.Series("", index=df.index)
-        starts = t.groupby(sess).min()
-        spec = {"name": "time_drift",
-                "params": {"a_m": float(p["a_m"]), "b_m_per_s": float(p["b_m_per_s"]),
-                           "per_session": {k: [float(v[0]), float(v[1])] for k, v in p.get("per_level", {}).items()},
-                           "session_start_s": {str(k): float(v) for k, v in starts.items() if np.isfinite(v)}}}
-    elif eff == "anchor_position":
-        spec = {"name": "anchor_position_error",
-                "params": {"per_anchor_m": {k: [None if v is None else float(v) for v in d] for k, d in p["deltas_m"].items()}}}
-    elif eff == "ground_two_ray":
-        spec = {"name": "ground_two_ray",
-                "params": {"reflection_coefficient": float(p["reflection_coefficient"]), "scale": float(p["amplitude"]),
-                           "ground_z_m": float(p.get("ground_z_m", 0.0)), "samples_per_sigma": 10,
-                           "missing_heights": "zero"}}
-    elif eff.startswith("flexible:"):
-        cov = eff.split(":", 1)[1]
-        if p["kind"] == "categorical":
-            params = {"covariate": cov, "kind": "categorical", "levels_m": {k: float(v) for k, v in p["means"].items()},
-                      "default_m": float(p["default"])}
-        else:
-            params = {"covariate": cov, "kind": "numeric", "cuts": [float(v) for v in p["cuts"]],
-                      "means_m": [float(v) for v in p["means"]], "default_m": float(p["default"])}
-        spec = {"name": "tabulated_bias", "params": params}
-    else:
-        raise ConfigError(f"no registered effect reproduces diagnosis effect {eff!r}")
-    if label is not None and label != spec["name"]:
-        spec["label"] = label
-    return spec

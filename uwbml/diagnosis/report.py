@@ -12,13 +12,30 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .attribution import _column
+from uwbml.io.derived import derived_columns
+
+from .structure import _expand_diag
 
 __all__ = ["write_diagnosis_report", "REPORT_KEYS"]
 
 #: keys of report.json (issue 3 shape, then the extras)
 REPORT_KEYS = ("n_rows", "target", "baseline", "steps", "final", "remaining_structure",
-               "geometry_only", "excluded_rows", "model_effects", "stop_reason", "cv_groups")
+               "geometry_only", "excluded_rows", "model_effects", "stop_reason", "cv_groups",
+               "noise_floor_m", "noise_floor", "verdict", "remaining")
+
+
+def _column(df: pd.DataFrame, name: str) -> pd.Series:
+    """A covariate of ``df`` by name (raw, derived or ``diag.<KEY>``; NaN when absent)."""
+    if name in df.columns:
+        return df[name]
+    d = derived_columns(df)
+    if name in d.columns:
+        return d[name]
+    if name.startswith("diag.") and "diag" in df.columns:
+        ex = _expand_diag(df["diag"])
+        if name in ex.columns:
+            return ex[name]
+    return pd.Series(np.nan, index=df.index)
 
 
 def _jsonable(x: Any) -> Any:
@@ -42,26 +59,64 @@ def _fmt(v: Any) -> str:
     return f"{v:.4f}" if isinstance(v, float) else str(v)
 
 
+def _verdict_lines(rep: dict[str, Any]) -> list[str]:
+    f, b = rep["final"], rep["baseline"]
+    floor, nf = rep.get("noise_floor_m"), rep.get("noise_floor") or {}
+    ratio = f.get("ratio_to_noise")
+    verdict = str(rep.get("verdict", "open")).upper()
+    if floor is None:
+        head = f"**Verdict: {verdict}** (no noise floor could be estimated: {nf.get('method', 'no repeated ranges')})."
+    else:
+        head = (f"**Verdict: {verdict}**: final RMSE {_fmt(f['rmse_m'])} m is {ratio:.2f}x the noise floor "
+                f"{_fmt(floor)} m ({nf.get('method')}, {nf.get('n_pairs')} pairs; robust {_fmt(nf.get('robust_m'))} m); "
+                "the loop is closed within 1.3x.")
+    start = "the starting model" if rep.get("start_model", {}).get("source") or rep.get("start_model", {}).get(
+        "simulate") else "geometry only"
+    return [head, "",
+            f"Baseline ({start}) RMSE {_fmt(b['rmse_m'])} m -> final {_fmt(f['rmse_m'])} m (MAE {_fmt(b['mae_m'])} -> "
+            f"{_fmt(f['mae_m'])} m, P95 {_fmt(b['p95_abs_m'])} -> {_fmt(f['p95_abs_m'])} m) in {len(rep['steps'])} "
+            f"step(s).  Every after-step number is measured minus the updated model re-run through the simulator "
+            f"at the held-out rows' geometries and conditions, the model fitted on the other CV groups "
+            f"({rep.get('cv_groups')}).", ""]
+
+
 def _markdown(rep: dict[str, Any], figures: list[str]) -> str:
-    lines = ["# Diagnosis report", "",
-             f"Rows analysed: {rep['n_rows']} (target `{rep['target']}`, CV groups: {rep.get('cv_groups')}); "
-             f"excluded: {rep.get('excluded_rows', {}).get('count', 0)} "
-             f"{rep.get('excluded_rows', {}).get('reasons', {})}.", "",
-             "All errors are out of sample (group cross-validation).", "",
-             "| step | effect | covariates | explained | RMSE (m) | MAE (m) | P95 abs (m) |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["# Diagnosis report", "", *_verdict_lines(rep)]
+    rem = rep.get("remaining") or {}
+    if rem.get("text"):
+        lines += [f"Where the unexplained error lives: {rem['text']}", ""]
+    lines += [f"Rows analysed: {rep['n_rows']} (target `{rep['target']}`); excluded: "
+              f"{rep.get('excluded_rows', {}).get('count', 0)} {rep.get('excluded_rows', {}).get('reasons', {})}.", "",
+              "| step | hypothesis | mechanism | scope | explained | RMSE (m) | MAE (m) | P95 abs (m) | fitted-offset RMSE (m) |",
+              "|---|---|---|---|---|---|---|---|---|"]
     b = rep["baseline"]
-    start = "starting model" if rep.get("start_model", {}).get("source") else "geometry only"
-    lines.append(f"| 0 | {start} | | | {_fmt(b['rmse_m'])} | {_fmt(b['mae_m'])} | {_fmt(b['p95_abs_m'])} |")
+    lines.append(f"| 0 | start | | | | {_fmt(b['rmse_m'])} | {_fmt(b['mae_m'])} | {_fmt(b['p95_abs_m'])} | |")
     for k, s in enumerate(rep["steps"], 1):
-        lines.append(f"| {k} | {s['effect']} | {', '.join(s['covariates'])} | {s['explained']} | "
-                     f"{_fmt(s['rmse_m'])} | {_fmt(s['mae_m'])} | {_fmt(s['p95_abs_m'])} |")
-    f = rep["final"]
-    lines += ["", f"Final: RMSE {_fmt(f['rmse_m'])} m, MAE {_fmt(f['mae_m'])} m, P95 {_fmt(f['p95_abs_m'])} m. "
-              f"Stopped: {rep.get('stop_reason', '')}.", "", "## Remaining structure", "",
-              "| covariate | R^2 out of sample | explains |", "|---|---|---|"]
+        lines.append(f"| {k} | `{s['effect']}` | {s.get('mechanism', '')} | {s.get('scope', '')} | {s['explained']} | "
+                     f"{_fmt(s['rmse_m'])} | {_fmt(s['mae_m'])} | {_fmt(s['p95_abs_m'])} | {_fmt(s.get('fitted_rmse_m'))} |")
+    lines += ["", f"Stopped: {rep.get('stop_reason', '')}.", ""]
+    for k, s in enumerate(rep["steps"], 1):
+        alts = s.get("alternatives") or []
+        if not alts:
+            continue
+        lines += [f"**Step {k}** (`{s['effect']}`, {s['explained']}; CV RMSE {_fmt(s.get('cv_rmse_m'))} m from "
+                  f"{_fmt(s.get('cv_rmse_before_m'))} m, {s.get('n_params')} parameters). Next best:", "",
+                  "| hypothesis | CV RMSE (m) | parameters | MSE above chosen (m^2) | fold SE (m^2) | folds won | relation |",
+                  "|---|---|---|---|---|---|---|"]
+        for a in alts:
+            rel = "rival (as good, neither contains the other)" if a.get("rival") else (
+                "nested" if a.get("nested") else "worse")
+            lines.append(f"| `{a['key']}` | {_fmt(a['cv_rmse_m'])} | {a['n_params']} | {a['delta_mse_m2']:.3g} | "
+                         f"{a['se_m2']:.3g} | {a['folds_won']} | {rel} |")
+        for ev in s.get("evidence") or []:
+            tests = "; ".join(f"{k2} = {v['F']:.3g} (p = {v['p_value']:.3g})" for k2, v in ev.items() if k2 != "rival")
+            lines.append(f"\nEvidence against `{ev['rival']}` (encompassing F tests, in sample): {tests}.")
+        lines.append("")
+    lines += ["## Remaining structure", "", "| structure | covariate | by | R^2 out of sample | null P95 | explains |",
+              "|---|---|---|---|---|---|"]
     for r in rep["remaining_structure"]:
-        lines.append(f"| {r['covariate']} | {_fmt(r['score'])} | {r.get('explains', '')} |")
+        lines.append(f"| {r.get('structure', 'covariate')} | {r['covariate']} | {r.get('by', '')} | {_fmt(r['score'])} | "
+                     f"{_fmt(r.get('null_p95'))} | {r.get('explains', '')} |")
     lines += ["", "## Updated model (`model.yaml`, simulator effect registry)", "",
               "predicted distance = true distance + the sum of these effects' offsets; "
               "`uwbml diagnose DATA --model model.yaml` starts from it and `uwbml simulate` runs it.", ""]
@@ -73,7 +128,8 @@ def _markdown(rep: dict[str, Any], figures: list[str]) -> str:
     if "cir_level" in rep:
         lines += ["", _cir_markdown(rep["cir_level"])]
     if figures:
-        lines += ["", "## Figures", ""] + [f"![{Path(p).stem}]({p})" for p in figures]
+        lines += ["", "## Figures (held-out residual before / after each step)", ""] + [
+            f"![{Path(p).stem}]({p})" for p in figures]
     return "\n".join(lines) + "\n"
 
 
@@ -112,43 +168,89 @@ def _cir_markdown(c: dict[str, Any]) -> str:
     return "\n".join(out) + "\n"
 
 
+#: most levels drawn in their own colour in a scoped step's figure
+FIGURE_LEVELS = 8
+
+
+def _save(fig, path: Path) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=80)
+
+
+def _binned_map(ax, x, y, r, title, vmax):
+    ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(r)
+    if not ok.any():
+        return None
+    h, xe, ye = np.histogram2d(x[ok], y[ok], bins=20, weights=r[ok])
+    c, _, _ = np.histogram2d(x[ok], y[ok], bins=[xe, ye])
+    with np.errstate(invalid="ignore"):
+        m = np.where(c > 0, h / c, np.nan)
+    im = ax.pcolormesh(xe, ye, m.T, cmap="RdBu_r", vmin=-vmax, vmax=vmax)
+    ax.set_title(title)
+    ax.set_xlabel("tag x (m)")
+    return im
+
+
 def _figures(rep: dict[str, Any], df: pd.DataFrame, out: Path) -> list[str]:
+    """Per step: the held-out residual against the step's covariate before and after it (coloured by
+    the scope's level for a scoped step; a map over the tag position for a spatial one)."""
     trace = rep.get("_trace")
     if not trace or not rep["steps"]:
         return []
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     rows = df.loc[trace["index"]]
     res = trace["residuals"]
     (out / "figures").mkdir(parents=True, exist_ok=True)
     paths = []
     for k, step in enumerate(rep["steps"], 1):
-        covs = step["covariates"] or [step.get("top_covariate", "")]
-        for cov in [c for c in covs if c][:2]:
+        before, after = np.asarray(res[k - 1], float), np.asarray(res[k], float)
+        mech, scope = step.get("mechanism"), step.get("scope", "global")
+        fig = Figure(figsize=(10, 3.6))
+        axes = fig.subplots(1, 2, sharey=True)
+        if mech == "spatial" or scope == "region":
+            x, y = _column(rows, "tag_x_m").to_numpy(float), _column(rows, "tag_y_m").to_numpy(float)
+            vmax = float(np.nanpercentile(np.abs(before), 95)) or 1e-3
+            for ax, r, title in ((axes[0], before, "before"), (axes[1], after, "after")):
+                im = _binned_map(ax, x, y, r, f"step {k} {title}: {step['effect']}", vmax)
+            axes[0].set_ylabel("tag y (m)")
+            if im is not None:
+                fig.colorbar(im, ax=list(axes), label="mean residual (m)")
+            name = f"figures/step{k}_spatial.png"
+        else:
+            covs = [c for c in step["covariates"] if c and c != scope] or [scope if scope != "global" else "true_distance_m"]
+            cov = covs[0]
             x = _column(rows, cov)
-            if x.isna().all():
-                continue
-            cat = not pd.api.types.is_numeric_dtype(x.dtype)
+            cat = not pd.api.types.is_numeric_dtype(x.dtype) or pd.api.types.is_bool_dtype(x.dtype)
             xs = pd.factorize(x.astype(str))[0] if cat else x.to_numpy(float)
-            fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), sharey=True)
-            for ax, r, title in ((axes[0], res[k - 1], "before"), (axes[1], res[k], "after")):
-                ax.scatter(xs, r, s=3, alpha=0.4)
+            groups = None
+            if scope not in ("global", "region") and scope != cov and scope in rows.columns:
+                lv = rows[scope].astype(str).to_numpy()
+                top = pd.Series(lv).value_counts().index[:FIGURE_LEVELS]
+                groups = [(g, lv == g) for g in top]
+            for ax, r, title in ((axes[0], before, "before"), (axes[1], after, "after")):
+                if groups:
+                    for g, m in groups:
+                        ax.scatter(xs[m], r[m], s=3, alpha=0.4, label=str(g))
+                else:
+                    ax.scatter(xs, r, s=3, alpha=0.4)
                 ax.axhline(0, color="k", lw=0.5)
-                ax.set_title(f"step {k} {title}: {step['effect']}")
+                ax.set_title(f"step {k} {title}: {step['effect']}", fontsize=9)
                 ax.set_xlabel(cov)
-            axes[0].set_ylabel("residual (m)")
+            if groups:
+                axes[1].legend(title=scope, fontsize=7, markerscale=3)
+            axes[0].set_ylabel("held-out residual (m)")
             if cat:
                 labels = pd.factorize(x.astype(str))[1]
                 for ax in axes:
                     ax.set_xticks(range(len(labels)), labels, rotation=45, fontsize=7)
-            fig.tight_layout()
             name = f"figures/residual_vs_{re.sub(r'[^A-Za-z0-9_.-]', '_', cov)}_step{k}.png"
-            fig.savefig(out / name, dpi=80)
-            plt.close(fig)
-            paths.append(name)
+        if not (mech == "spatial" or scope == "region"):  # the map's colour bar has its own layout
+            fig.tight_layout()
+        _save(fig, out / name)
+        paths.append(name)
     return paths
 
 

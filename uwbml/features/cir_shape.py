@@ -1,22 +1,26 @@
-"""CIR shape features compared between measured and simulated CIRs (issue 3, CIR level).
+"""CIR features compared between measured and simulated CIRs (issue 3 / issue 13, CIR level).
 
 :func:`cir_level_features` reduces every CIR of a data-contract frame -- measured
 or simulated, by the same code path -- to six scale-free shape features,
-:data:`CIR_LEVEL_FEATURES`: energy over the CIR's own noise floor, significant peak
-count, rise time, mean excess delay, RMS delay spread and first-path-to-peak delay.
-Used by :mod:`uwbml.diagnosis.cir_level`.
+:data:`CIR_LEVEL_FEATURES` (energy over the CIR's own noise floor, significant peak
+count, rise time, mean excess delay, RMS delay spread and first-path-to-peak delay),
+and thirteen receiver-level features, :data:`~uwbml.features.cir_receiver.CIR_RECEIVER_FEATURES`
+(peak-to-noise ratio, first-path position, amplitude and width, pre-first-path
+leakage, diffuse-tail slope and level, noise colour and DC offset, preamble symbol
+count, noise and amplitude per symbol, largest accumulator component);
+:data:`CIR_ALL_FEATURES` is both.  Used by :mod:`uwbml.diagnosis.cir_level`.
 """
 
 from __future__ import annotations
-
-import warnings
 
 import numpy as np
 import pandas as pd
 
 from .cir import significant_peaks
+from .cir_receiver import CIR_RECEIVER_FEATURES, SATURATION_LEVEL, receiver_features
 
-__all__ = ["CIR_LEVEL_FEATURES", "cir_level_features", "check_cir_frame"]
+__all__ = ["CIR_LEVEL_FEATURES", "CIR_RECEIVER_FEATURES", "CIR_ALL_FEATURES", "cir_level_features", "check_cir_frame",
+           "diag_values"]
 
 #: the CIR shape features compared between measurement and simulation
 CIR_LEVEL_FEATURES: tuple[str, ...] = (
@@ -28,7 +32,14 @@ CIR_LEVEL_FEATURES: tuple[str, ...] = (
     "fp_to_peak_ns",
 )
 
+#: the shape features and the receiver-level features, the set the CIR-level loop compares
+CIR_ALL_FEATURES: tuple[str, ...] = CIR_LEVEL_FEATURES + CIR_RECEIVER_FEATURES
+
 _CIR_COLUMNS = ("cir_re", "cir_period_ns", "fp_index")
+
+#: rows per block of the feature computation: bounds the (rows, taps) float64 temporaries
+#: (~20 of them) to a few hundred MB for 1016-tap CIRs
+_BLOCK_ROWS = 1024
 
 
 # ---------------------------------------------------------------------------
@@ -55,17 +66,64 @@ def _stack(values: np.ndarray) -> np.ndarray:
     return np.stack([np.asarray(v, dtype=np.float32) for v in values]) if len(values) else np.empty((0, 0), np.float32)
 
 
+def _planes(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """``(re, im)`` as float64 arrays of shape (n, taps) (``im`` zeros for a real CIR)."""
+    re = _stack(frame["cir_re"].to_numpy()).astype(np.float64)
+    if "cir_im" in frame.columns and frame["cir_im"].notna().all():
+        return re, _stack(frame["cir_im"].to_numpy()).astype(np.float64)
+    return re, np.zeros_like(re)
+
+
 def _amplitude(frame: pd.DataFrame) -> np.ndarray:
     """``|cir_re + j cir_im|`` as float64, shape (n, taps) (one tap count per call)."""
-    re = _stack(frame["cir_re"].to_numpy())
-    if "cir_im" in frame.columns and frame["cir_im"].notna().all():
-        im = _stack(frame["cir_im"].to_numpy())
-        return np.sqrt(re.astype(np.float64) ** 2 + im.astype(np.float64) ** 2)
-    return np.abs(re.astype(np.float64))
+    re, im = _planes(frame)
+    return np.sqrt(re**2 + im**2)
 
 
-def _group_features(amp, period_ns, fp, *, guard_ns, window_ns, moment_threshold_db, rel_height, min_separation_ns):
+def diag_values(frame: pd.DataFrame, key: str) -> np.ndarray:
+    """The ``diag`` map's ``key`` of every row as float64 (NaN where absent).
+
+    Parameters
+    ----------
+    frame : DataFrame
+        Data-contract rows; ``diag`` holds dicts or lists of ``(key, value)``
+        pairs (what pyarrow's map type converts to).
+    key : str
+        Native diagnostic name (e.g. ``"RXPACC"``).
+
+    Raises
+    ------
+    ValueError
+        ``diag`` holds something that is not a string -> number map.
+    """
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    if "diag" not in frame.columns:
+        return np.full(len(frame), np.nan)
+    try:
+        arr = pa.array(frame["diag"].tolist(), type=pa.map_(pa.string(), pa.float64()))
+    except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError) as exc:
+        raise ValueError(f"frame column diag is not a map of diagnostic name -> number: {exc}") from exc
+    return pc.map_lookup(arr, pa.scalar(key, pa.string()), "first").to_numpy(zero_copy_only=False).astype(float)
+
+
+def _prefix_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Median of ``values[i, mask[i]]`` per row (NaN for an empty mask), without a loop over
+    rows: the masked-out entries sort to the end as +inf."""
+    m = mask.sum(axis=1)
+    srt = np.sort(np.where(mask, values, np.inf), axis=1)
+    r = np.arange(len(values))
+    lo, hi = np.maximum((m - 1) // 2, 0), np.maximum(m // 2, 0)
+    with np.errstate(invalid="ignore"):
+        med = 0.5 * (srt[r, lo] + srt[r, np.minimum(hi, values.shape[1] - 1)])
+    return np.where(m > 0, med, np.nan)
+
+
+def _group_features(re, im, rxpacc, period_ns, fp, *, guard_ns, window_ns, moment_threshold_db, rel_height,
+                    min_separation_ns, saturation_level):
     """Features of CIRs sharing one tap count and period (see :func:`cir_level_features`)."""
+    amp = np.sqrt(re**2 + im**2)
     n, taps = amp.shape
     k = np.arange(taps)[None, :]
     fp = np.clip(fp, 0.0, taps - 1.0)
@@ -76,9 +134,7 @@ def _group_features(amp, period_ns, fp, *, guard_ns, window_ns, moment_threshold
     noise_end = start - int(np.ceil(guard_ns / period_ns))
     noise_mask = k < noise_end
     power = amp**2
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # rows without a noise window: NaN
-        sigma2 = np.nanmedian(np.where(noise_mask, power, np.nan), axis=1) / np.log(2.0)
+    sigma2 = _prefix_median(power, noise_mask) / np.log(2.0)
     sigma2 = np.where((noise_mask.sum(axis=1) >= 16) & (sigma2 > 0), sigma2, np.nan)
     p = power / sigma2[:, None]  # power in units of the mean noise power per tap
 
@@ -136,6 +192,8 @@ def _group_features(amp, period_ns, fp, *, guard_ns, window_ns, moment_threshold
     bad = ~np.isfinite(sigma2) | (a_max <= 0)
     for key in out:
         out[key] = np.where(bad, np.nan, out[key])
+    out.update(receiver_features(re, im, period_ns, fp, rxpacc, noise_mask=noise_mask, sigma2=sigma2,
+                                 window_ns=window_ns, saturation_level=saturation_level))
     return out
 
 
@@ -147,12 +205,14 @@ def cir_level_features(
     moment_threshold_db: float = 10.0,
     rel_height: float = 0.25,
     min_separation_ns: float = 2.0,
+    rxpacc_key: str = "RXPACC",
+    saturation_level: float = SATURATION_LEVEL,
 ) -> pd.DataFrame:
-    """Six scale-free CIR shape features per data-contract row.
+    """CIR shape and receiver features per data-contract row (:data:`CIR_ALL_FEATURES`).
 
-    Measured CIRs (raw accumulator integers) and simulated ones (simulator
-    units) differ in amplitude scale, so every feature is either a delay or a
-    power relative to the CIR's own noise floor:
+    The six shape features (:data:`CIR_LEVEL_FEATURES`) are scale-free -- each
+    a delay or a power relative to the CIR's own noise floor -- so raw
+    accumulator integers and simulator units compare directly:
 
     * noise floor ``sigma^2``: median of ``|h|^2`` over the taps more than
       ``guard_ns`` before ``fp_index``, divided by ``ln 2`` (median of an
@@ -179,12 +239,18 @@ def cir_level_features(
         and ``fp_index``; several tap counts / periods are handled group-wise.
     guard_ns, window_ns, moment_threshold_db, rel_height, min_separation_ns : float
         See above.
+    rxpacc_key : str
+        ``diag`` key of the preamble symbol count (the DW1000's ``RXPACC``);
+        the per-symbol features are NaN where it is absent.
+    saturation_level : float
+        Accumulator component level (native units) counted by ``saturated_taps``.
 
     Returns
     -------
-    DataFrame of shape (n, 6 [+ 2])
-        :data:`CIR_LEVEL_FEATURES`, plus ``condition`` and ``session`` copied
-        from ``frame`` when present; same index as ``frame``.
+    DataFrame of shape (n, 19 [+ 2])
+        :data:`CIR_ALL_FEATURES` (the receiver features are defined in
+        :mod:`uwbml.features.cir_receiver`), plus ``condition`` and ``session``
+        copied from ``frame`` when present; same index as ``frame``.
 
     Raises
     ------
@@ -195,15 +261,20 @@ def cir_level_features(
     taps = frame["cir_re"].map(len).to_numpy()
     period = np.round(frame["cir_period_ns"].to_numpy(dtype=float), 6)
     fp = frame["fp_index"].to_numpy(dtype=float)
-    res = {k: np.full(len(frame), np.nan) for k in CIR_LEVEL_FEATURES}
+    rxpacc = diag_values(frame, rxpacc_key)
+    res = {k: np.full(len(frame), np.nan) for k in CIR_ALL_FEATURES}
     keys = pd.DataFrame({"t": taps, "p": period})
     for (_, per), pos in keys.groupby(["t", "p"]).indices.items():  # a few groups, not rows
-        g = _group_features(
-            _amplitude(frame.iloc[pos]), float(per), fp[pos], guard_ns=guard_ns, window_ns=window_ns,
-            moment_threshold_db=moment_threshold_db, rel_height=rel_height, min_separation_ns=min_separation_ns,
-        )
-        for key, v in g.items():
-            res[key][pos] = v
+        for a in range(0, len(pos), _BLOCK_ROWS):
+            blk = pos[a : a + _BLOCK_ROWS]
+            re, im = _planes(frame.iloc[blk])
+            g = _group_features(
+                re, im, rxpacc[blk], float(per), fp[blk], guard_ns=guard_ns, window_ns=window_ns,
+                moment_threshold_db=moment_threshold_db, rel_height=rel_height, min_separation_ns=min_separation_ns,
+                saturation_level=saturation_level,
+            )
+            for key, v in g.items():
+                res[key][blk] = v
     out = pd.DataFrame(res, index=frame.index)
     for col in ("condition", "session"):
         if col in frame.columns:

@@ -4,7 +4,8 @@ Pipeline for a batch of links and one device (all vectorised over the batch):
 
 1. **Pulse shaping and sampling** (:func:`render_cir`): every ray is a copy of
    the device pulse (Gaussian envelope of the profile's X-dB bandwidth, see
-   :attr:`DeviceProfile.pulse_sigma_s`) delayed by its propagation delay,
+   :attr:`DeviceProfile.pulse_sigma_s`, or the profile's sampled
+   ``pulse_template`` when it has one) delayed by its propagation delay,
    rotated by the carrier phase ``exp(-j 2 pi f_c tau)`` and sampled on the
    device's CIR grid, with the true first path placed at the buffer index the
    chip uses (profile ``toa.first_path_index``).  Coherent chips report the
@@ -64,6 +65,8 @@ PULSE_FLOOR = 1e-4
 
 
 def _half_width_taps(device: DeviceProfile) -> int:
+    if device.pulse_template is not None:  # the template is zero outside its span
+        return int(np.ceil(device.pulse_template.half_span_ns / device.cir_period_ns)) + 1
     reach = device.pulse_sigma_s * np.sqrt(2.0 * np.log(1.0 / PULSE_FLOOR))
     return int(np.ceil(reach / device.cir_period_s))
 
@@ -194,13 +197,19 @@ _TABLES: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
 
 def _tables(device: DeviceProfile, W: int) -> tuple[np.ndarray, np.ndarray]:
-    key = (device.cir_period_s, device.pulse_sigma_s, W)
+    """Pulse values (float32 Gaussian envelope, or complex64 template) and their time offsets (s)
+    at taps ``floor(x) - W + 1 .. floor(x) + W`` for ``_TABLE_STEPS`` fractional positions."""
+    key = (device.cir_period_s, device.pulse_sigma_s, W, device.pulse_template)
     if key not in _TABLES:
         frac = (np.arange(_TABLE_STEPS) + 0.5) / _TABLE_STEPS
         k = np.arange(-W + 1, W + 1)  # tap offsets from floor(x)
         dt = (k[None, :] - frac[:, None]) * device.cir_period_s
-        env = np.exp(-0.5 * (dt / device.pulse_sigma_s) ** 2)
-        _TABLES[key] = (env.astype(np.float32), dt.astype(np.float32))
+        if device.pulse_template is not None:
+            tpl = device.pulse_template.values(dt * 1e9)
+            env = tpl.astype(np.complex64) if device.pulse_template.im else tpl.real.astype(np.float32)
+        else:
+            env = np.exp(-0.5 * (dt / device.pulse_sigma_s) ** 2).astype(np.float32)
+        _TABLES[key] = (env, dt.astype(np.float32))
     return _TABLES[key]
 
 
@@ -507,6 +516,7 @@ def detect_in_window(
     *,
     first_tap: int = 0,
     extra_noise_std: np.ndarray | None = None,
+    noise_std: np.ndarray | None = None,
 ) -> Detection:
     """Second direction of an exchange: same channel, fresh noise, detection only.
 
@@ -528,6 +538,10 @@ def detect_in_window(
     extra_noise_std : ndarray of shape (n,), optional
         Per-row noise std (per real dimension) added to the thermal noise: the
         signal-dependent floor of :func:`signal_floor_std` (coherent CIRs).
+    noise_std : ndarray of shape (n,), optional
+        Per-row noise std (per real dimension) replacing the link budget's
+        thermal noise (the profile's ``accumulator`` model); white, without
+        the model's DC offset.
     """
     rng = as_generator(rng)
     back = int(round(device.toa.back_search_ns / device.cir_period_ns))
@@ -538,11 +552,18 @@ def detect_in_window(
     start = np.clip(centre_index - lo_m, 0, taps_n - (lo_m + hi_m + 1))
     idx = start[:, None] + np.arange(lo_m + hi_m + 1)[None, :]
     sd = np.sqrt(noise_power_mw(device) / 2.0)
-    win = [add_noise(_taps_at(t, idx, first_tap), sd, rng) for t in tones]
+    if noise_std is None:
+        win = [add_noise(_taps_at(t, idx, first_tap), sd, rng) for t in tones]
+    else:
+        win = [_taps_at(t, idx, first_tap).astype(np.complex64 if np.iscomplexobj(t) else np.float32) for t in tones]
+        add_signal_floor(win, noise_std, rng)  # white noise of a per-row std
     noise = _noise_estimate_draw(device, n, rng)
+    base = sd if noise_std is None else np.asarray(noise_std, float)
+    if noise_std is not None:
+        noise = (noise[0], noise[1] * base / sd)
     if extra_noise_std is not None:
         add_signal_floor(win, extra_noise_std, rng)
-        noise = (noise[0], noise[1] * np.sqrt(1.0 + (np.asarray(extra_noise_std, float) / sd) ** 2))
+        noise = (noise[0], noise[1] * np.sqrt(1.0 + (np.asarray(extra_noise_std, float) / base) ** 2))
     samples = energy_samples(win) if device.cir_kind == "energy" else win[0]
     det = detect_first_path(samples, device, noise=noise)
     off = start.astype(float)

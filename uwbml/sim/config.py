@@ -30,9 +30,11 @@ class SimulationConfig(BaseModel):
         Dataset/session prefix.
     seed : int
         Everything random derives from it (per device and shard).
-    mode : "cir" | "empirical"
+    mode : "cir" | "empirical" | "ideal"
         ``cir``: channel -> CIR -> leading-edge TOA (errors emerge);
-        ``empirical``: range errors drawn from P2 Table VII (fast, no CIR).
+        ``empirical``: range errors drawn from P2 Table VII (fast, no CIR);
+        ``ideal``: a perfect channel and chip, measured = true distance + the
+        effects (how a range model without a channel is re-simulated).
     devices : list of device ids
     scene : str or mapping
         A scene name in ``configs/scenes``, a path, or an inline scene.
@@ -59,7 +61,7 @@ class SimulationConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
     name: str = "sim"
     seed: int = 0
-    mode: Literal["cir", "empirical"] = "cir"
+    mode: Literal["cir", "empirical", "ideal"] = "cir"
     devices: tuple[str, ...] = ("dw1000",)
     scene: str | dict[str, Any] = "ranging_1_10m"
     condition: str | None = None

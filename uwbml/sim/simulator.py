@@ -15,11 +15,20 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from ..channel.link import check_distances, propagate
+from ..channel.link import LinkChannel, check_distances, propagate
 from ..channel.pathloss import SPEED_OF_LIGHT_M_S
 from ..devices import DeviceProfile, get_device
 from ..errors import SimulationError
 from ..rng import RNGLike, as_generator, child_seed
+from .accumulator import (
+    accumulator_planes,
+    draw_quantiles,
+    native_noise_std,
+    per_symbol_scale,
+    self_noise_std,
+    symbols_accumulated,
+    symbols_available,
+)
 from .cir import (
     add_signal_floor,
     crossing_lead_taps,
@@ -236,10 +245,23 @@ def simulate_links(
         effects = build_effects(list(cfg.effects))
     if len(links) == 0:
         raise SimulationError("simulate_links got an empty LinkBatch")
+    if cfg.mode == "ideal":
+        rows, _ = expand_repeats(links, repeats, interval_s)
+        extra = rows.extra or {}
+        if "simulated_error_m" not in extra:  # a perfect channel and chip make no range error
+            rows = rows.with_(extra={**extra, "simulated_error_m": np.zeros(len(rows))})
+        off, truth = _effects_offsets(effects, rows, dev, rng, len(rows))
+        cols = _base_columns(rows, dev, dataset)
+        for name in ("rx_power_dbm", "fp_power_dbm"):
+            v = getattr(rows, name)
+            if v is not None:
+                cols[name] = pa.array(np.asarray(v, np.float32))
+        return _finish(cols, rows.true_distance_m + off, truth, {})
     if cfg.mode == "empirical":
         rows, _ = expand_repeats(links, repeats, interval_s)
         n = len(rows)
         err = draw_range_errors(rows.condition, rng, family=cfg.empirical_family)
+        rows = rows.with_(extra={**(rows.extra or {}), "simulated_error_m": err})
         off, truth = _effects_offsets(effects, rows, dev, rng, n)
         truth = {"truth_error_model_m": err, **truth}
         cols = _base_columns(rows, dev, dataset)
@@ -300,7 +322,10 @@ def _simulate_cir(links, dev, rng, cfg, effects, repeats, interval_s, dataset, m
     if not ok.all():
         skipped["link_lost_low_snr"] = int((~ok).sum())
     toa_err = 0.5 * (res["toa_err_a"] + res["toa_err_b"])  # TWR averages the two receptions
-    rows = rows.with_(rx_power_dbm=res["rx_dbm"], fp_power_dbm=res["fp_dbm"])
+    # effects may read the link's simulated range error (the covariate a scale of the simulated
+    # error, fitted by uwbml diagnose from the simulator, multiplies)
+    rows = rows.with_(rx_power_dbm=res["rx_dbm"], fp_power_dbm=res["fp_dbm"],
+                      extra={**(rows.extra or {}), "simulated_error_m": toa_err})
     off, truth_fx = _effects_offsets(effects, rows, dev, rng, n)
 
     keep = None if ok.all() else np.flatnonzero(ok)  # lost links are not emitted
@@ -360,29 +385,41 @@ def _cir_block(links, dev, rng, cfg, materials, repeats, cir_re, cir_im):
         ray_floor_gain=ray_floor_gain(dev),
         materials=materials,
     )
-    f0_link = rng.uniform(*dev.toa.first_path_index, size=n_links)
+    src = np.repeat(np.arange(n_links), repeats)
+    n = len(src)
+    # the channel is drawn per link; with toa.first_path_per_frame the buffer position is
+    # drawn per frame (each repeat), so the CIR is rendered per row from the link's rays
+    rch = _repeat_channel(ch, src) if dev.toa.first_path_per_frame and repeats > 1 else ch
+    f0_link = _first_path_draw(dev, rch.n, rng)
+    if dev.toa.peak_alignment > 0:  # acquisition locks (partly) on the strongest ray
+        f0_link = f0_link - dev.toa.peak_alignment * _strongest_excess_taps(rch, dev.cir_period_s)
     # only taps from `first` on can hold signal (render_cir_window); all tones share it
     if dev.cir_kind == "energy":
         windows = [
-            render_cir_window(ch, dev, f0_link, n_taps=dev.cir_taps, freq_offset_hz=f)
+            render_cir_window(rch, dev, f0_link, n_taps=dev.cir_taps, freq_offset_hz=f)
             for f in (dev.fsk_tone_offsets_hz or (0.0,))
         ]
         first = windows[0][0]
         clean = [w for _, w in windows]
     else:
-        first, clean = render_cir_window(ch, dev, f0_link, n_taps=dev.cir_taps)
-    src = np.repeat(np.arange(n_links), repeats)
-    n = len(src)
-    f0 = f0_link[src]
+        first, clean = render_cir_window(rch, dev, f0_link, n_taps=dev.cir_taps)
+    if rch is not ch:  # rendered per row already
+        src_r, repeats = np.arange(n), 1
+    else:
+        src_r = src
+    f0 = f0_link[src_r]
     sd = np.sqrt(noise_power_mw(dev) / 2.0)
     taps_n = dev.cir_taps
     # first direction: the full noisy buffer, in float32 planes (noisy_planes); coherent
     # chips write it straight into the output rows
     planes = None
     floor_sd = None
+    acc = dev.accumulator  # validated: complex baseband with a power formula
+    row_sd = None
+    extra_sd = None  # the floor (and self-noise) added on top of the thermal noise
     if dev.cir_kind == "energy":
         signal_floor_std(dev, np.zeros(0))  # raises if a floor is configured for an energy CIR
-        clean_r = [c[src] for c in clean] if repeats > 1 else clean
+        clean_r = [c[src_r] for c in clean] if repeats > 1 else clean
         energy = np.zeros((n, taps_n), dtype=np.float32)
         for c in clean_r:  # mean energy of the tones (energy_samples), accumulated in place
             for plane in noisy_planes(c, first, taps_n, sd, rng):
@@ -390,15 +427,31 @@ def _cir_block(links, dev, rng, cfg, materials, repeats, cir_re, cir_im):
         energy /= len(clean_r)
         stat, mag = energy, np.sqrt(energy)
     else:
-        clean_r = clean[src] if repeats > 1 else clean
+        clean_r = clean[src_r] if repeats > 1 else clean
         out = [cir_re, cir_im] if cir_im is not None else [cir_re] if cir_re is not None else None
-        planes = noisy_planes(clean_r, first, taps_n, sd, rng, out=out)
-        floor_sd = signal_floor_std(dev, _row_max(np.abs(clean_r)))
+        peak_r = _row_max(np.abs(clean_r))
+        self_sd = None
+        if acc is None:
+            planes = noisy_planes(clean_r, first, taps_n, sd, rng, out=out)
+        else:  # the accumulator model: per-row symbols, noises, colours and DC
+            acc_sym, acc_avail, acc_scale, row_sd, dc = _accumulate(dev, clean_r, sd, rng)
+            self_sd = self_noise_std(acc, peak_r, acc_sym)
+            noises = [(row_sd, acc.noise_filter("thermal"))]
+            if self_sd is not None:
+                noises.append((self_sd, acc.noise_filter("self")))
+            planes = accumulator_planes(clean_r, first, taps_n, noises, dc, rng, out=out)
+        floor_sd = extra_sd = signal_floor_std(dev, peak_r)
+        if self_sd is not None:  # the second direction sees it as one more white noise
+            extra_sd = self_sd if floor_sd is None else np.sqrt(floor_sd**2 + self_sd**2)
         if floor_sd is not None:  # signal-dependent floor (link.cir_dynamic_range_db)
             add_signal_floor(planes, floor_sd, rng)
+        if acc is not None and acc.saturation_level is not None:
+            acc_sym, acc_scale = _noisy_stop(acc.saturation_level, planes, acc_sym, acc_avail, acc_scale, rng)
         stat = mag = _magnitude(planes)
     det_a = detect_first_path(None, dev, statistic=stat)
-    det_b = detect_in_window(clean_r, dev, det_a.peak_index, rng, first_tap=first, extra_noise_std=floor_sd)
+    det_b = detect_in_window(
+        clean_r, dev, det_a.peak_index, rng, first_tap=first, extra_noise_std=extra_sd, noise_std=row_sd
+    )
 
     # acquisition: the true peak SNR of the link must reach the detection SNR (the
     # noiseless CIR is zero before `first`)
@@ -408,7 +461,8 @@ def _cir_block(links, dev, rng, cfg, materials, repeats, cir_re, cir_im):
     else:
         clean_peak = _row_max(np.abs(clean_r))
         # squared after the log: a floor of 1e-300 would underflow to 0 when squared
-        snr_db = 20 * np.log10(np.maximum(clean_peak, 1e-150)) - 10 * np.log10(noise_power_mw(dev))
+        noise_mw = noise_power_mw(dev) if row_sd is None else 2.0 * np.square(row_sd.astype(float))
+        snr_db = 20 * np.log10(np.maximum(clean_peak, 1e-150)) - 10 * np.log10(noise_mw)
     ok = det_a.detected & det_b.detected & (snr_db >= dev.link.detection_snr_db)
 
     T = dev.cir_period_s
@@ -418,13 +472,19 @@ def _cir_block(links, dev, rng, cfg, materials, repeats, cir_re, cir_im):
         rx_dbm = (10 * np.log10(p_tot))[src]
         fp_dbm = (10 * np.log10(np.maximum(p_dp, 1e-300)))[src]
 
-    scale, rxpacc = _native_scale(dev, n, rng)
+    if acc is None:
+        scale, rxpacc = _native_scale(dev, n, rng)
+    else:
+        scale, rxpacc = acc_scale, acc_sym.astype(np.int64)
     q = _diag_quantities(dev, mag, det_a, scale, rxpacc, planes)
     if cir_re is not None:  # the reported CIR in native units
         if dev.cir_kind == "complex_baseband":
             s32 = scale.astype(np.float32)[:, None]
             cir_re *= s32  # in place: these planes are the output rows
             cir_im *= s32
+            if acc is not None and acc.quantise:  # ACC_MEM holds integers (DW1000 UM 7.2.38)
+                np.rint(cir_re, out=cir_re)
+                np.rint(cir_im, out=cir_im)
         else:
             reported = _reported_cir(dev, stat if dev.cir_kind == "energy" else planes[0])
             np.multiply(reported, scale[:, None], out=cir_re, casting="same_kind")
@@ -440,6 +500,92 @@ def _cir_block(links, dev, rng, cfg, materials, repeats, cir_re, cir_im):
         "direct_excess_m": ch.direct_excess_delay_s[src] * SPEED_OF_LIGHT_M_S,
     }
     return per_row, q
+
+
+def _first_path_draw(dev: DeviceProfile, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Buffer index of each link's true first path: uniform over ``toa.first_path_index``, or
+    from the quantile table ``toa.first_path_index_quantiles`` when the profile has one."""
+    if dev.toa.first_path_index_quantiles is not None:
+        return draw_quantiles(dev.toa.first_path_index_quantiles, n, rng)
+    return rng.uniform(*dev.toa.first_path_index, size=n)
+
+
+def _repeat_channel(ch: LinkChannel, src: np.ndarray) -> LinkChannel:
+    """The channel with link ``src[i]``'s rays copied to row ``i`` (a static channel seen in
+    several frames)."""
+    order = np.argsort(ch.row, kind="stable")
+    count = np.bincount(ch.row, minlength=ch.n)
+    start = np.r_[0, np.cumsum(count)[:-1]]
+    per_row = count[src]
+    row = np.repeat(np.arange(len(src)), per_row)
+    within = np.arange(per_row.sum()) - np.repeat(np.r_[0, np.cumsum(per_row)[:-1]], per_row)
+    idx = order[start[src][row] + within]
+    return LinkChannel(
+        n=len(src), row=row, delay_s=ch.delay_s[idx], gain=ch.gain[idx], kind=ch.kind[idx],
+        distance_m=ch.distance_m[src], tof_s=ch.tof_s[src], direct_excess_delay_s=ch.direct_excess_delay_s[src],
+        direct_attenuation_db=ch.direct_attenuation_db[src], direct_present=ch.direct_present[src],
+    )
+
+
+def _strongest_excess_taps(ch, period_s: float) -> np.ndarray:
+    """Per link, the delay of its strongest ray after the geometric time of flight, in taps
+    (0 for a link without rays)."""
+    p = np.abs(ch.gain) ** 2
+    order = np.lexsort((-p, ch.row))  # by link, strongest ray first
+    rows, first = np.unique(ch.row[order], return_index=True)
+    idx = order[first]
+    out = np.zeros(ch.n)
+    out[rows] = (ch.delay_s[idx] - ch.tof_s[rows]) / period_s
+    return out
+
+
+def _accumulate(dev: DeviceProfile, clean: np.ndarray, thermal_sd: float, rng: np.random.Generator):
+    """The :class:`~uwbml.devices.profile.AccumulatorModel` of each row.
+
+    Returns the symbols accumulated (RXPACC, float), the symbols offered, the
+    native scale ``N s`` (native units per sqrt(mW)), the noise std per
+    quadrature and the DC offset (complex, or None), both in sqrt(mW).
+    """
+    acc, pf = dev.accumulator, dev.power_formula
+    s0 = per_symbol_scale(pf, acc)
+    n = clean.shape[0]
+    # the largest component of one symbol's clean CIR decides when accumulation saturates
+    comp = _row_max(np.maximum(np.abs(clean.real), np.abs(clean.imag))) * s0
+    available = symbols_available(pf, acc, n, rng)
+    nsym = symbols_accumulated(comp, available, acc.saturation_level)
+    scale = nsym * s0
+    row_sd = native_noise_std(acc, nsym, rng, thermal_native=thermal_sd * scale) / scale
+    dc = None
+    if any(acc.dc_per_symbol) or acc.dc_spread_per_symbol > 0:
+        d = complex(*acc.dc_per_symbol) + acc.dc_spread_per_symbol * (
+            rng.standard_normal(n) + 1j * rng.standard_normal(n)
+        )
+        dc = d / s0  # N d native units = N s0 (d / s0): the same in sqrt(mW) for every N
+    return nsym, available, scale, row_sd, dc
+
+
+def _noisy_stop(level: float, planes: list[np.ndarray], nsym: np.ndarray, available: np.ndarray, scale: np.ndarray,
+                rng: np.random.Generator):
+    """Stop the accumulation where the *noisy* accumulator crosses the saturation level.
+
+    :func:`~uwbml.sim.accumulator.symbols_accumulated` stops where the clean CIR
+    reaches ``level``; the chip sees its noisy accumulator, whose largest
+    component therefore ends in ``[level, level + one symbol's increment)``.
+    For every row that stopped early or whose noisy maximum ``m`` (native)
+    already crossed the level, the native scale -- and RXPACC with it -- is
+    multiplied by ``(level + u m / N) / m`` (``u`` uniform; at most up to the
+    symbols offered).  The factor is the noise's share of the peak (about
+    1 %), so the CIR's signal-to-noise ratio is kept (thermal noise would
+    grow as the square root: a 0.5 % difference).  ``planes`` (sqrt(mW)) are
+    read, not changed; returns the new symbols and native scale.
+    """
+    m = _row_max(np.maximum(np.abs(planes[0]), np.abs(planes[1]))) * scale
+    stopped = (m >= level) | (nsym < available)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        target = level + rng.random(len(m)) * m / nsym
+        factor = np.where(stopped & (m > 0), target / m, 1.0)
+    factor = np.minimum(factor, available / nsym)
+    return np.maximum(np.round(nsym * factor), 1.0), scale * factor
 
 
 def _magnitude(planes: list[np.ndarray]) -> np.ndarray:

@@ -65,6 +65,15 @@ from .ground import (
 )
 from .level import RangeBiasTable, RslBias, load_range_bias_table, rsl_range_bias_m
 from .offsets import ConstantOffset, EmpiricalError, ScaleError
+from .scoped import (
+    GROUP_SCOPES,
+    MECHANISMS,
+    ScopedBias,
+    mechanism_basis,
+    n_basis,
+    region_levels,
+    scope_levels,
+)
 from .timing import AntennaDelay, ClockDrift, TimestampQuantisation
 
 __all__ = [
@@ -100,4 +109,11 @@ __all__ = [
     "AnchorPositionError",
     "TabulatedBias",
     "link_covariate",
+    "ScopedBias",
+    "MECHANISMS",
+    "GROUP_SCOPES",
+    "mechanism_basis",
+    "n_basis",
+    "region_levels",
+    "scope_levels",
 ]

@@ -72,7 +72,9 @@ def _links_frame(links, device) -> pd.DataFrame:
 def link_covariate(links, device, name: str) -> np.ndarray:
     """Values of covariate ``name`` for each link (float for numeric, object for categorical).
 
-    Lookup order: ``links.extra["covariates"][name]``; a link field / position /
+    Lookup order: ``links.extra["covariates"][name]``; ``links.extra[name]`` (an array the
+    simulator sets, e.g. ``simulated_error_m``: the channel and detector's range error of the
+    link, before the effects); a link field / position /
     power column; a derived geometry column (``true_distance_m``,
     ``horizontal_distance_m``, ``height_diff_m``, ``azimuth_deg``,
     ``elevation_deg``, ``power_diff_db``); ``time_in_session_s`` (time since the
@@ -88,6 +90,9 @@ def link_covariate(links, device, name: str) -> np.ndarray:
     cov = (links.extra or {}).get("covariates")
     if isinstance(cov, pd.DataFrame) and name in cov.columns:
         return cov[name].to_numpy()
+    own = (links.extra or {}).get(name)
+    if isinstance(own, np.ndarray) and own.shape == (len(links),):  # set by the simulator (simulated_error_m)
+        return own
     frame = _links_frame(links, device)
     if name in frame.columns:
         return frame[name].to_numpy()
