@@ -186,3 +186,46 @@ def test_report_writer_and_cli_round_trip(tmp_path, capsys):
     assert main(["diagnose", str(tmp_path / "missing.parquet"), "--out", str(tmp_path / "x")]) == 2
     write_diagnosis_report(diagnose(df, max_steps=0), tmp_path / "r0")
     assert json.loads((tmp_path / "r0" / "report.json").read_text())["steps"] == []
+
+
+def test_no_grouping_is_refused_with_what_is_missing():
+    # one session, one static tag position, no sessions column: nothing can be held out
+    n = 200
+    g = np.random.default_rng(0)
+    df = pd.DataFrame({"anchor_id": np.repeat(["A0", "A1"], n // 2), "time_s": np.tile(np.arange(n // 2) * 0.1, 2),
+                       "anchor_x_m": np.repeat([0.0, 10.0], n // 2), "anchor_y_m": 0.0, "anchor_z_m": 2.0,
+                       "tag_x_m": 5.0, "tag_y_m": 3.0, "tag_z_m": 1.0})
+    df["measured_distance_m"] = np.hypot(np.hypot(df.tag_x_m - df.anchor_x_m, df.tag_y_m), 1.0) + g.normal(0, 0.02, n)
+    with pytest.raises(ValueError, match="2 cross-validation groups.*session"):
+        diagnose(df)
+    with pytest.raises(ValueError, match="ground truth"):
+        diagnose(df.drop(columns=["tag_x_m", "tag_y_m", "tag_z_m"]))
+
+
+def test_unexplainable_per_geometry_errors_leave_the_loop_open():
+    """Static sessions, each with its own random error (multipath of that geometry): no
+    covariate predicts a held-out session, so the loop must say open, and that the error
+    lives between the groups."""
+    g = np.random.default_rng(3)
+    parts = []
+    for s in range(12):
+        tx, ty = g.uniform(2, 10, 2)
+        for a, (ax, ay, az) in ANCHORS.items():
+            m = 60
+            parts.append(pd.DataFrame(dict(session=f"s{s}", time_s=np.arange(m) * 0.2, anchor_id=a, tag_id="T0",
+                                           device="dw1000", anchor_x_m=ax, anchor_y_m=ay, anchor_z_m=az, tag_x_m=tx,
+                                           tag_y_m=ty, tag_z_m=1.0, bias=g.normal(0, 0.15))))
+    df = pd.concat(parts, ignore_index=True)
+    d = np.sqrt((df.tag_x_m - df.anchor_x_m) ** 2 + (df.tag_y_m - df.anchor_y_m) ** 2 + (df.tag_z_m - df.anchor_z_m) ** 2)
+    df["true_distance_m"] = d
+    df["measured_distance_m"] = d + df.pop("bias") + g.normal(0, NOISE, len(df))
+    rep = diagnose(df, max_steps=2)
+    assert rep["cv_groups"] == "session"
+    # 60 consecutive ranges per link: the floor is the 2 cm noise (sqrt(2 / 2832) ~ 3 % relative error)
+    assert rep["noise_floor_m"] == pytest.approx(NOISE, rel=0.1)
+    assert rep["verdict"] == "open" and rep["final"]["ratio_to_noise"] > 3
+    # the error is a constant per anchor-tag link: between the groups (their mean) and between the
+    # links of a group, hardly inside the links (that is the noise)
+    rem = rep["remaining"]
+    assert rem["between_groups_share"] + rem["between_links_share"] > 0.9 > 0.1 > rem["within_links_share"]
+    assert "a constant error per anchor-tag link" in rem["text"]

@@ -267,7 +267,15 @@ class AccumulatorModel(_Frozen):
       native units on every tap (a DC offset of the baseband samples adds up
       coherently with the preamble);
     * ``quantise``: the dump is rounded to integers (ACC_MEM holds 16-bit
-      integers, DW1000 UM 7.2.38).
+      integers, DW1000 UM 7.2.38);
+    * gain control: with ``agc_knee_dbm`` the per-symbol scale of a row whose
+      received power (the link budget's, whole channel) is ``P`` is
+      ``s / sqrt(1 + P / P_knee)``.  The front end's gain control holds the
+      power at the ADC (signal plus in-band noise) about constant, so once the
+      signal is stronger than the noise the dump's per-symbol amplitude stops
+      growing: the DW1000's RX level estimate flattens above about -80 dBm
+      (DW1000 UM 4.7.2, Figure 22).  The native noise model above is in the
+      dump's units (fitted there), so the compression acts on the signal.
 
     The leading-edge detector sees the same noisy CIR.  Every part is off
     (or the no-accumulator behaviour) at its default.
@@ -292,6 +300,11 @@ class AccumulatorModel(_Frozen):
     dc_per_symbol: tuple[float, float] = Field(default=(0.0, 0.0), description="mean DC offset per symbol (re, im), native")
     dc_spread_per_symbol: float = Field(default=0.0, ge=0, description="row-to-row std of the DC per symbol and quadrature")
     quantise: bool = False
+    agc_knee_dbm: float | None = Field(
+        default=None,
+        description="received power (dBm, link budget) above which gain control compresses the per-symbol "
+        "amplitude as 1 / sqrt(1 + P / P_knee); None: linear",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> AccumulatorModel:

@@ -137,9 +137,14 @@ def attribute(
     sel = select(scores + pairs)
     chosen = sel["chosen"]
     if isinstance(chosen.hypothesis, Combination):
-        # add the part that explains more alone; the next step finds the other (it is noted)
+        # add the part that explains more alone; the next step finds the other (it is noted).  Its
+        # rivals are the pair's rivals that neither contain the part nor are contained in it
         part = min((s for s in scores if s.hypothesis in chosen.hypothesis.parts), key=lambda s: s.score_m)
-        sel = {**sel, "chosen": part, "combination": chosen}
+        rivals = [r for r in sel["rivals"] if not contains(r.hypothesis, part.hypothesis)
+                  and not contains(part.hypothesis, r.hypothesis)]
+        keys = {r.hypothesis.key for r in rivals}
+        alts = [{**a, "rival": a["key"] in keys} for a in sel["alternatives"]]
+        sel = {**sel, "chosen": part, "combination": chosen, "rivals": rivals, "alternatives": alts}
     h = sel["chosen"].hypothesis
     return {"selection": sel, "scores": scores, "pairs": pairs, "zero": _zero_score(y, folds),
             "explained": explained_label(h, sel["rivals"])}

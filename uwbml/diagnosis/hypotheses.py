@@ -86,6 +86,9 @@ SMOOTH_LAMBDA = 0.02
 RIDGE = 1e-8
 #: knots of a smooth 1-D curve / a level curve / each axis of a spatial field
 SMOOTH_KNOTS, LEVEL_KNOTS, SPATIAL_KNOTS, SPATIAL_FINE_KNOTS = 16, 10, 5, 10
+#: the coarse variant of every curve (a covariate with a few values per held-out group, such as one
+#: received level per static geometry, is interpolated better with fewer knots)
+COARSE_KNOTS = 5
 #: quantile bins per axis of the coarse box scan of a region, and the least rows inside / outside
 REGION_BINS, REGION_MIN_ROWS = 20, 20
 #: ellipse scan: histogram cells per axis, candidate centres and half-axes per axis, refinement rounds
@@ -240,6 +243,8 @@ class Hypothesis:
         cov = f"({self.covariate})" if self.covariate and self.mechanism not in ("spatial", "anchor_position") else ""
         if self.mechanism == "spatial" and len(self.get("knots", ())) > SPATIAL_KNOTS:
             cov = "(fine)"
+        elif self.mechanism in ("smooth", "level") and len(self.get("knots", ())) <= COARSE_KNOTS:
+            cov = f"({self.covariate}, coarse)"
         return f"{self.mechanism}{cov}@{self.scope}"
 
     @property
@@ -395,9 +400,12 @@ def enumerate_hypotheses(
         x = d.num(lv)
         if np.isfinite(x).sum() > 4 * LEVEL_KNOTS and np.unique(x[np.isfinite(x)]).size > LEVEL_KNOTS:
             kn = tuple(_knots(x, LEVEL_KNOTS))
+            coarse = tuple(_knots(x, COARSE_KNOTS))
             for s in scopes:
                 if s in ("global", "device", "anchor_id", "condition"):
                     hyps.append(H("level", s, lv, (("knots", kn),)))
+                    if len(coarse) < len(kn):  # fewer knots interpolate better between a few levels
+                        hyps.append(H("level", s, lv, (("knots", coarse),)))
     tx, ty = d.num("tag_x_m"), d.num("tag_y_m")
     if d.positions:
         hyps.append(Hypothesis("offset", "region"))  # an offset inside a fitted box of the room
@@ -428,13 +436,12 @@ def enumerate_hypotheses(
             continue  # a function of the tag's position is the spatial field's (2-D) job
         if np.unique(x[np.isfinite(x)]).size <= 2 or any(d.constant_within(cov, s) for s in scopes if s != "global"):
             continue  # a covariate fixed by a scope's level (an anchor's height): offset@scope contains its curves
-        if cov in LEVEL_COVARIATES:  # a curve in a received level is the level mechanism
-            h = H("level", scope, cov, (("knots", tuple(_knots(x, LEVEL_KNOTS))),))
-        else:
-            h = H("smooth", scope, cov, (("knots", tuple(_knots(x, SMOOTH_KNOTS))),))
-        if h.key not in seen and (scope in scopes or (d.has(scope) and 2 <= d.n_levels(scope) <= MAX_LEVELS)):
-            hyps.append(h)
-            seen.add(h.key)
+        mech = "level" if cov in LEVEL_COVARIATES else "smooth"  # a curve in a received level is the level mechanism
+        for k in (LEVEL_KNOTS if mech == "level" else SMOOTH_KNOTS, COARSE_KNOTS):
+            h = H(mech, scope, cov, (("knots", tuple(_knots(x, k))),))
+            if h.key not in seen and (scope in scopes or (d.has(scope) and 2 <= d.n_levels(scope) <= MAX_LEVELS)):
+                hyps.append(h)
+                seen.add(h.key)
     for col in tabulated:
         h = Hypothesis("offset", col)
         if h.key not in seen and d.has(col) and 2 <= d.n_levels(col) <= MAX_LEVELS:

@@ -55,7 +55,7 @@ from .hypotheses import (
     select,
 )
 from .model import RangeModel, model_covariates, predict_offsets, resimulate, simulated_errors
-from .noise import noise_floor
+from .noise import link_keys, noise_floor
 from .structure import candidate_covariates, cv_groups, rank_structure
 
 __all__ = ["diagnose", "metrics", "model_effects", "CLOSED_RATIO", "MIN_STEP_GAIN", "REMAINING_TOP"]
@@ -222,21 +222,30 @@ def _remaining(ranked: pd.DataFrame | None) -> list[dict[str, Any]]:
     ]
 
 
-def _where_it_lives(e: np.ndarray, codes: np.ndarray, how: str, floor: float, ranked: pd.DataFrame | None) -> dict:
-    """Variance decomposition of the final held-out residual and the structure still found."""
+def _where_it_lives(e: np.ndarray, codes: np.ndarray, how: str, floor: float, ranked: pd.DataFrame | None,
+                    links: np.ndarray) -> dict:
+    """Decomposition of the final held-out residual's mean square, and the structure still found.
+
+    Between the CV groups (a constant error per group that no covariate predicts for a held-out
+    group), between the links inside a group (a constant error per anchor-tag link: the
+    multipath of a static geometry), inside the links; and the noise floor's share of the total.
+    """
     var = float(np.mean(e**2))
     gm = pd.Series(e).groupby(codes).transform("mean").to_numpy()
-    between = float(np.mean(gm**2))
-    within = float(np.mean((e - gm) ** 2))
+    lm = pd.Series(e).groupby([codes, links]).transform("mean").to_numpy()
+    share = {"between_groups_share": float(np.mean(gm**2)), "between_links_share": float(np.mean((lm - gm) ** 2)),
+             "within_links_share": float(np.mean((e - lm) ** 2))}
+    share = {k: (v / var if var > 0 else 0.0) for k, v in share.items()}
     noise = floor**2 if np.isfinite(floor) else float("nan")
-    out = {"mse_m2": var, "between_groups_share": between / var if var > 0 else 0.0,
-           "within_groups_share": within / var if var > 0 else 0.0,
+    out = {"mse_m2": var, **share,
+           "within_groups_share": share["between_links_share"] + share["within_links_share"],
            "noise_share": min(noise / var, 1.0) if var > 0 and np.isfinite(noise) else None, "groups": how}
     found = [] if ranked is None or ranked.empty else [
         r for r in ranked[ranked["explains"]].head(3).itertuples()]
-    words = [f"Of the final mean squared error ({var:.3g} m^2), {out['between_groups_share']:.0%} is between "
-             f"the CV groups ({how}: a constant error per group that no covariate predicts for a held-out group) "
-             f"and {out['within_groups_share']:.0%} inside them"]
+    words = [f"Of the final mean squared error ({var:.3g} m^2), {share['between_groups_share']:.0%} is between the CV "
+             f"groups ({how}: a constant error per group that no covariate predicts for a held-out group), "
+             f"{share['between_links_share']:.0%} between the links of a group (a constant error per anchor-tag link, "
+             f"such as the multipath of a static geometry) and {share['within_links_share']:.0%} inside the links"]
     if out["noise_share"] is not None:
         words[0] += f"; the measurement noise (floor {floor:.3g} m) accounts for {out['noise_share']:.0%} of the total"
     words[0] += "."
@@ -403,6 +412,13 @@ def diagnose(
             e[te] = y_geom[te] - off
         return e
 
+    def held_out(hs):
+        """measured - starting model - the hypotheses fitted on the other CV groups (held out)."""
+        return y - joint(hs).oos
+
+    def joint(hs):  # the joint group-CV score of hypotheses backfitted together
+        return cross_validate_combination(Combination(tuple(hs)), design, y, folds, fit_rows=fit_rows)
+
     def written(hs):
         """Backfit ``hs`` on the fit rows, write them into the model, and the written model's residual."""
         params, preds = backfit(hs, design, y, fit_rows, BACKFIT_PASSES, BACKFIT_FULL_PASSES)
@@ -439,7 +455,10 @@ def diagnose(
         top = expl.iloc[0] if not expl.empty else None
         found.append({"h": chosen.hypothesis, "att": att, "residual": resid, "top": top})
         hyps.append(chosen.hypothesis)
-        resid = written(hyps)[3]
+        # the next step searches what the model fails to predict out of sample: a curve of a
+        # group-level covariate (one received level per static geometry) fits each geometry in
+        # sample, and the in-sample residual would hide what is left between the groups
+        resid = held_out(hyps)
     else:
         ranked = rank(resid)
 
@@ -447,9 +466,6 @@ def diagnose(
     # a later effect was still unmodelled -- an anchor position error standing for part of a region
     # bias -- is swapped for what fits once that effect is in; a step the others make redundant goes)
     revisions: list[dict[str, Any]] = []
-
-    def joint(hs):  # the joint group-CV score of hypotheses backfitted together
-        return cross_validate_combination(Combination(tuple(hs)), design, y, folds, fit_rows=fit_rows)
 
     if len(found) > 1:
         current = joint([f["h"] for f in found])
@@ -464,8 +480,7 @@ def diagnose(
                 found.pop(j)
                 current = without
                 continue
-            _, preds_o = backfit(others, design, y, fit_rows, BACKFIT_PASSES, BACKFIT_FULL_PASSES)
-            r_j = y - np.sum(preds_o, axis=0)
+            r_j = y - without.oos  # what the others leave, held out
             space = [hh for hh in enumerate_hypotheses(design, smooth=candidates[0], tabulated=candidates[1])
                      if hh not in others]
             att = attribute(design, r_j, folds, fit_rows=fit_rows, hypotheses=space)
@@ -484,8 +499,7 @@ def diagnose(
             j += 1
         hyps = [f["h"] for f in found]
         if revisions:
-            resid = written(hyps)[3]
-            ranked = rank(resid)
+            ranked = rank(held_out(hyps))
 
     # ---- re-simulate and compare: every step's model re-run on held-out groups ----
     for k, f in enumerate(found, 1):
@@ -543,9 +557,16 @@ def diagnose(
     final = dict(metrics(oos)) if steps else dict(baseline)
     # the floor from the final model's residual: effects it explains that change between consecutive
     # ranges (a curve of a jittery covariate) are removed; the model-free estimate is kept beside it
-    floor = noise_floor(work, resid) if steps else dict(floor_raw)
-    floor["of"] = "residual of the final model" if steps else "measured - starting model"
+    # two estimates of the same repeatability with opposite biases: the model-free one keeps the
+    # explained effects that change between consecutive ranges (a curve of a jittery covariate),
+    # the final model's one adds the jitter such a curve maps into the range; the floor is the lower
+    floor_model = noise_floor(work, resid) if steps else dict(floor_raw)
+    use_model = steps and np.isfinite(floor_model["noise_floor_m"]) and not (
+        floor_model["noise_floor_m"] > floor_raw["noise_floor_m"])
+    floor = dict(floor_model if use_model else floor_raw)
+    floor["of"] = "residual of the final model" if use_model else "measured - true distance (no model)"
     floor["geometry_only_m"] = floor_raw["noise_floor_m"]
+    floor["final_model_m"] = floor_model["noise_floor_m"]
     fl = floor["noise_floor_m"]
     final["ratio_to_noise"] = float(final["rmse_m"] / fl) if np.isfinite(fl) and fl > 0 else None
     verdict = "closed" if final["ratio_to_noise"] is not None and final["ratio_to_noise"] <= CLOSED_RATIO else "open"
@@ -558,7 +579,7 @@ def diagnose(
         "noise_floor_m": fl if np.isfinite(fl) else None,
         "noise_floor": floor,
         "verdict": verdict,
-        "remaining": _where_it_lives(oos, codes, how, fl, ranked),
+        "remaining": _where_it_lives(oos, codes, how, fl, ranked, link_keys(work)),
         "remaining_structure": _remaining(ranked),
         "geometry_only": metrics(y_geom),
         "start_model": {"source": model.source, "effects": len(model.effects), "simulate": model.simulate is not None},

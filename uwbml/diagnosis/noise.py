@@ -34,7 +34,7 @@ import pandas as pd
 
 from uwbml.io.derived import derived_columns
 
-__all__ = ["noise_floor", "MAX_GAP_FACTOR", "MIN_PAIRS"]
+__all__ = ["noise_floor", "link_keys", "MAX_GAP_FACTOR", "MIN_PAIRS"]
 
 #: pairs further apart than this many median sampling intervals of their link are skipped
 MAX_GAP_FACTOR = 5.0
@@ -43,7 +43,8 @@ MIN_PAIRS = 20
 _LINK = ("session", "device", "anchor_id", "tag_id")
 
 
-def _link_keys(df: pd.DataFrame) -> np.ndarray:
+def link_keys(df: pd.DataFrame) -> np.ndarray:
+    """Integer code of each row's link: (session, device, anchor, tag), the columns present."""
     cols = [c for c in _LINK if c in df.columns]
     if not cols:
         return np.zeros(len(df), np.int64)
@@ -72,7 +73,7 @@ def noise_floor(df: pd.DataFrame, residual: np.ndarray | None = None) -> dict[st
     e = derived_columns(df)["range_error_m"].to_numpy(float) if residual is None else np.asarray(residual, float)
     if e.shape != (len(df),):
         raise ValueError(f"residual has shape {e.shape}, the frame {len(df)} rows")
-    link = _link_keys(df)
+    link = link_keys(df)
     t = None
     for col in ("time_s", "epoch"):
         if col in df.columns:

@@ -156,6 +156,27 @@ def _cir_markdown(c: dict[str, Any]) -> str:
             a = pc_a.get(k, {})
             out.append(f"| {k} | {_fmt(v.get('distance'))} | {_fmt(a.get('distance'))} | {_fmt(v.get('auc'))} | "
                        f"{_fmt(a.get('auc'))} |")
+    loop = c.get("loop") or {}
+    if loop.get("steps"):
+        goal = loop.get("goal") or {}
+        out += ["", "### CIR-level loop (each step traced from the most discriminative feature, added, re-simulated)", "",
+                f"Goal on the held-out sessions: AUC <= {goal.get('auc_max')} and every feature's W/IQR <= "
+                f"{goal.get('w_iqr_max')}: **{'met' if goal.get('met') else 'not met'}**.  AUC: a classifier telling "
+                "measured from simulated CIRs, cross-validated with whole sessions held out.", "",
+                "| step | added | traced from | held-out AUC | fit-half AUC | max W/IQR (feature) | top features |",
+                "|---|---|---|---|---|---|---|"]
+        for st in loop["steps"]:
+            w = st.get("w_iqr") or {}
+            worst = max(w, key=lambda k: w[k] if w[k] is not None else -1) if w else ""
+            top = ", ".join(f"{t['feature']} ({t['importance']:.3f})" for t in (st.get("top_features") or [])[:3])
+            out.append(f"| {st['step']} | {st.get('added')} | {st.get('traced_from') or ''} | {_fmt(st.get('auc'))} | "
+                       f"{_fmt(st.get('auc_fit'))} | {_fmt(st.get('max_w_iqr'))} ({worst}) | {top} |")
+        floor = loop.get("sampling_floor") or {}
+        if floor:
+            out += ["", f"Sampling floor (a perfect simulator on the same held-out sessions): "
+                    f"`{json.dumps(_jsonable({k: v for k, v in floor.items() if not isinstance(v, dict)}))[:300]}`"]
+        if loop.get("stop_reason"):
+            out += ["", f"Stopped: {loop['stop_reason']}"]
     sens = c.get("sensitivity") or []
     if sens:
         out += ["", "Which parameter moves the distance (same seed, one parameter at a time):", "",

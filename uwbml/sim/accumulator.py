@@ -10,6 +10,7 @@ kernels, called by :func:`uwbml.sim.simulator._cir_block`:
 
 * :func:`draw_quantiles` -- inverse-CDF draws from a quantile table (the
   first-path buffer index, the symbols available);
+* :func:`gain_compression` -- the gain control's per-row amplitude factor;
 * :func:`symbols_accumulated` -- RXPACC under the saturation stop;
 * :func:`native_noise_std` -- per-row native noise std for a symbol count;
 * :func:`accumulator_planes` -- clean CIR + coloured noise + DC, written as
@@ -34,6 +35,7 @@ __all__ = [
     "self_noise_std",
     "accumulator_planes",
     "per_symbol_scale",
+    "gain_compression",
 ]
 
 
@@ -47,6 +49,20 @@ def draw_quantiles(quantiles, n: int, rng: np.random.Generator) -> np.ndarray:
 def per_symbol_scale(pf: PowerFormula, acc: AccumulatorModel) -> float:
     """Native amplitude per symbol per sqrt(mW): ``10^((A + gain_db) / 20)`` (DW1000 UM 4.7.1)."""
     return float(10.0 ** ((pf.a_db + acc.gain_db) / 20.0))
+
+
+def gain_compression(rx_power_mw: np.ndarray, knee_dbm: float | None) -> np.ndarray:
+    """Amplitude factor of the receiver's gain control, ``1 / sqrt(1 + P / P_knee)``, shape (n,).
+
+    A gain control that holds the power at the ADC (signal ``P`` plus in-band
+    noise ``P_knee``) constant scales the signal amplitude by ``sqrt(P_knee /
+    (P + P_knee))`` re its gain at low power: linear for ``P << P_knee``, a
+    constant output amplitude for ``P >> P_knee``.  ``knee_dbm`` None: ones.
+    """
+    p = np.asarray(rx_power_mw, dtype=float)
+    if knee_dbm is None:
+        return np.ones_like(p)
+    return 1.0 / np.sqrt(1.0 + p / 10.0 ** (knee_dbm / 10.0))
 
 
 def symbols_available(pf: PowerFormula, acc: AccumulatorModel, n: int, rng: np.random.Generator) -> np.ndarray:

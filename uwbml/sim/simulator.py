@@ -23,6 +23,7 @@ from ..rng import RNGLike, as_generator, child_seed
 from .accumulator import (
     accumulator_planes,
     draw_quantiles,
+    gain_compression,
     native_noise_std,
     per_symbol_scale,
     self_noise_std,
@@ -434,7 +435,8 @@ def _cir_block(links, dev, rng, cfg, materials, repeats, cir_re, cir_im):
         if acc is None:
             planes = noisy_planes(clean_r, first, taps_n, sd, rng, out=out)
         else:  # the accumulator model: per-row symbols, noises, colours and DC
-            acc_sym, acc_avail, acc_scale, row_sd, dc = _accumulate(dev, clean_r, sd, rng)
+            rx_mw = (ch.power_gain() * tx_power_mw(dev))[src] if acc.agc_knee_dbm is not None else None
+            acc_sym, acc_avail, acc_scale, row_sd, dc = _accumulate(dev, clean_r, sd, rng, rx_power_mw=rx_mw)
             self_sd = self_noise_std(acc, peak_r, acc_sym)
             noises = [(row_sd, acc.noise_filter("thermal"))]
             if self_sd is not None:
@@ -539,15 +541,19 @@ def _strongest_excess_taps(ch, period_s: float) -> np.ndarray:
     return out
 
 
-def _accumulate(dev: DeviceProfile, clean: np.ndarray, thermal_sd: float, rng: np.random.Generator):
+def _accumulate(dev: DeviceProfile, clean: np.ndarray, thermal_sd: float, rng: np.random.Generator, *,
+                rx_power_mw: np.ndarray | None = None):
     """The :class:`~uwbml.devices.profile.AccumulatorModel` of each row.
 
     Returns the symbols accumulated (RXPACC, float), the symbols offered, the
     native scale ``N s`` (native units per sqrt(mW)), the noise std per
     quadrature and the DC offset (complex, or None), both in sqrt(mW).
+    ``rx_power_mw`` (per row) is what the gain control (``agc_knee_dbm``) sees.
     """
     acc, pf = dev.accumulator, dev.power_formula
     s0 = per_symbol_scale(pf, acc)
+    if acc.agc_knee_dbm is not None and rx_power_mw is not None:
+        s0 = s0 * gain_compression(rx_power_mw, acc.agc_knee_dbm)
     n = clean.shape[0]
     # the largest component of one symbol's clean CIR decides when accumulation saturates
     comp = _row_max(np.maximum(np.abs(clean.real), np.abs(clean.imag))) * s0
