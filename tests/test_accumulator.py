@@ -208,3 +208,57 @@ def test_sv_overrides_and_profile_errors():
         _device(**{"device.toa.first_path_index_quantiles": [750.0, 740.0]})
     with pytest.raises(ValueError, match="set the whole section first"):
         _device(**{"device.accumulator.gain_db": 3.0})
+
+
+def test_gain_compression_closed_form():
+    from uwbml.sim.accumulator import gain_compression
+
+    knee_dbm = -60.0
+    p_knee = 1e-6  # -60 dBm in mW
+    p = np.array([1e-12, p_knee, 100 * p_knee])
+    np.testing.assert_allclose(gain_compression(p, knee_dbm), [1.0, 1.0 / np.sqrt(2.0), 1.0 / np.sqrt(101.0)],
+                               rtol=1e-6)
+    # far above the knee the output amplitude sqrt(P) g stops growing: sqrt(P_knee)
+    big = np.array([1e3, 1e5]) * p_knee
+    np.testing.assert_allclose(np.sqrt(big) * gain_compression(big, knee_dbm), np.sqrt(p_knee), rtol=1e-3)
+    np.testing.assert_array_equal(gain_compression(p, None), np.ones(3))
+
+
+def test_gain_compression_scales_each_rows_signal():
+    # common random numbers: with and without a knee the draws are the same, so every row's
+    # (nearly noiseless) dump differs by the gain control's factor of that row's received power
+    from uwbml.sim.accumulator import gain_compression
+
+    acc = {"symbols_quantiles": [500.0, 500.0], "noise_std": 1e-3, "noise_ref_symbols": 500.0, "gain_db": -14.0}
+    lin = _table(_device(**{"device.accumulator": acc}), 60, seed=3, d=(1.0, 8.0))
+    knee = _table(_device(**{"device.accumulator": {**acc, "agc_knee_dbm": -70.0}}), 60, seed=3, d=(1.0, 8.0))
+    amp = lambda t: np.abs(np.stack(t.cir_re.to_numpy()).astype(float) + 1j * np.stack(t.cir_im.to_numpy())).max(1)  # noqa: E731
+    g = gain_compression(10.0 ** (lin["truth_rx_power_dbm"].to_numpy() / 10.0), -70.0)
+    assert g.min() < 0.6 and g.max() > 0.9  # the links span the knee
+    np.testing.assert_allclose(amp(knee) / amp(lin), g, rtol=1e-3)
+    np.testing.assert_array_equal(diag_values(knee, "RXPACC"), 500.0)
+
+
+def test_link_tail_spread_and_distance_exponent():
+    tail = DiffuseTail(gain_db_per_ns=-60.0, decay_ns=15.0, gain_spread_db=4.0, decay_spread=0.3,
+                       spread_correlation=-0.5)
+    g0, decay = tail.link_parameters(20000, np.random.default_rng(1))
+    lv, ld = 10 * np.log10(g0), np.log(decay)
+    # 20000 draws: std to ~0.5 %, mean and correlation to ~0.01 (a few standard errors below)
+    assert lv.mean() == pytest.approx(-60.0, abs=0.1) and lv.std() == pytest.approx(4.0, rel=0.03)
+    assert ld.mean() == pytest.approx(np.log(15.0), abs=0.01) and ld.std() == pytest.approx(0.3, rel=0.03)
+    assert np.corrcoef(lv, ld)[0, 1] == pytest.approx(-0.5, abs=0.03)
+    # without spread nothing is drawn: a setup without it keeps its random stream
+    rng = np.random.default_rng(2)
+    DiffuseTail(gain_db_per_ns=-60.0, decay_ns=15.0).link_parameters(10, rng)
+    assert rng.random() == np.random.default_rng(2).random()
+    # the level follows d^-n: links at 2 m have 2^-2 the mean tail power of links at 1 m
+    c = 299_792_458.0
+    near = DiffuseTail(gain_db_per_ns=-60.0, decay_ns=15.0, distance_exponent=2.0)
+    tof = np.r_[np.full(3000, 1.0), np.full(3000, 2.0)] / c
+    row, _, gain = diffuse_tail_rays(near, tof, np.random.default_rng(3), max_excess_delay_ns=300.0)
+    p = np.bincount(row, weights=np.abs(gain) ** 2, minlength=6000)
+    # 3000 links, each ~90 exponential rays: the mean ratio to ~1 %
+    assert p[3000:].mean() / p[:3000].mean() == pytest.approx(0.25, rel=0.04)
+    with pytest.raises(ValueError):
+        DiffuseTail(gain_db_per_ns=-60.0, decay_ns=15.0, spread_correlation=1.5)

@@ -15,9 +15,12 @@ from uwbml.diagnosis.cir_effects import (
     FitContext,
     estimate_dc_offset,
     estimate_diffuse_tail,
+    estimate_gain_compression,
+    estimate_link_tail,
     estimate_noise_model,
     estimate_saturation_level,
     estimate_symbols_available,
+    fit_gain_compression,
 )
 from uwbml.diagnosis.cir_level import split_sessions
 from uwbml.diagnosis.cir_loop import _Evaluator, run_cir_loop, sampling_floor
@@ -113,6 +116,59 @@ def test_diffuse_tail_estimate_finds_the_missing_tail():
     # 802.15.4a rays of the two simulations differ too, hence the generous bands
     assert est["decay_ns"] == pytest.approx(15.0, rel=0.3)
     assert est["gain_db_per_ns"] == pytest.approx(-72.0, abs=3.0)
+
+
+def _context(measured: pd.DataFrame, setup: CirSetup) -> FitContext:
+    ev = _Evaluator(measured, CIR_ALL_FEATURES, 8, DEV, 3, 0)
+    return FitContext(frame=measured, features=ev.meas, setup=setup, seed=8, device_id=DEV,
+                      simulate=ev.simulate, distance=ev.condition_distance, simulate_rows=ev.rows)
+
+
+def test_fit_gain_compression_closed_form():
+    x = np.linspace(-90.0, -55.0, 15)
+    y = x - 17.0 - 10.0 * np.log10(1.0 + 10.0 ** ((x + 65.0) / 10.0))
+    k, c, rms = fit_gain_compression(x, y + np.random.default_rng(0).normal(0.0, 0.1, x.size))
+    # 15 points with 0.1 dB noise: knee to a few tenths of a dB (the grid is 0.25 dB)
+    assert k == pytest.approx(-65.0, abs=0.5) and c == pytest.approx(-17.0, abs=0.2) and rms < 0.2
+    k, c, _ = fit_gain_compression(x, x - 17.0)  # linear: no knee inside the data
+    assert k is None and c == pytest.approx(-17.0)
+    with pytest.raises(ValueError, match=">= 3 finite"):
+        fit_gain_compression([1.0, np.nan], [1.0, 2.0])
+
+
+def test_gain_compression_estimate_finds_the_knee():
+    geo = _geometry(12, 30, seed=6)
+    acc = {**TRUE_ACC, "agc_knee_dbm": -72.0}
+    measured = simulate_matching(geo, setup=CirSetup().with_overrides({"device.accumulator": acc}, DEV), rng=7)
+    start = CirSetup().with_overrides({"device.accumulator": TRUE_ACC}, DEV)
+    est = estimate_gain_compression(_context(measured, start))["device.accumulator"]
+    # one point per session (12), each a median of 30 rows whose shadowing and multipath scatter
+    # the RX level by a few dB: the knee to 2 dB (-73.1 and -71.8 on two geometries)
+    assert est["agc_knee_dbm"] == pytest.approx(-72.0, abs=2.0)
+    # no compression in the measurement: no knee
+    plain = simulate_matching(geo, setup=start, rng=7)
+    assert estimate_gain_compression(_context(plain, start)) is None
+
+
+def test_link_tail_estimate_recovers_level_decay_and_spread():
+    # static sessions (one channel each, as measured), a tail that follows the direct path with a
+    # link-to-link spread; fitted from a setup without any tail
+    geo = _geometry(24, 20, seed=6)
+    tail = {"gain_db_per_ns": -62.0, "decay_ns": 15.0, "distance_exponent": 2.0, "gain_spread_db": 4.0,
+            "decay_spread": 0.2, "extent_decays": 12.0}
+    truth = CirSetup().with_overrides({"channel.diffuse_tail": tail, "device.toa.first_path_per_frame": True}, DEV)
+    measured = simulate_matching(geo, setup=truth, rng=7, static_sessions=True)
+    est = estimate_link_tail(_context(measured, CirSetup()), distance_exponent=2.0)["channel.diffuse_tail"]
+    # the median profiles of the two simulations differ by their 802.15.4a rays too: level to
+    # 3 dB, decay to 20 % (-59.8 dB, 15.9 ns here)
+    assert est["gain_db_per_ns"] == pytest.approx(-62.0, abs=3.0)
+    assert est["decay_ns"] == pytest.approx(15.0, rel=0.2)
+    assert est["distance_exponent"] == 2.0 and est["extent_decays"] == 12.0
+    # the per-session fits scatter by their own noise as well as by the spread: the spread's
+    # estimate is an upper one (4.5 dB for 4; 0.39 for 0.2 here), within a factor of 2.5
+    assert 2.0 < est["gain_spread_db"] < 10.0
+    assert 0.1 < est["decay_spread"] < 0.5
+    assert -1.0 <= est["spread_correlation"] <= 1.0
 
 
 # ---- the loop on synthetic measurements ----------------------------------------------

@@ -90,7 +90,7 @@ def test_every_hypothesis_is_its_registered_effect():
 def test_resimulation_runs_the_simulator_and_matches_the_fast_path():
     df = walk(3, n_epochs=100)
     spec = {"name": "scoped_bias", "params": {"mechanism": "scale", "scope": "anchor_id", "covariate": "true_distance_m",
-                                              "coefficients": {"A1": [0.01]}, "default": [0.0]}}
+                                              "coefficients": {"A1": [0.0, 0.01]}, "default": [0.0, 0.0]}}
     model = RangeModel([spec])
     fast, _ = predict_offsets(model, df)
     sim, _ = resimulate(model, df)
@@ -113,7 +113,7 @@ def test_scoped_bias_forms_and_errors():
     with pytest.raises(ConfigError, match="needs 2"):
         build_effects([{"name": "scoped_bias", "params": {"mechanism": "drift", "covariate": "time_s", "default": [0.1]}}])
     with pytest.raises(ConfigError, match="needs a covariate"):
-        build_effects([{"name": "scoped_bias", "params": {"mechanism": "scale", "default": [0.1]}}])
+        build_effects([{"name": "scoped_bias", "params": {"mechanism": "scale", "default": [0.0, 0.1]}}])
     with pytest.raises(ConfigError, match="strictly increasing"):
         build_effects([{"name": "scoped_bias", "params": {"mechanism": "smooth", "covariate": "x", "knots": [2, 1],
                                                           "default": [0, 0]}}])
@@ -210,7 +210,8 @@ def test_containment_rules():
     off_a, sc_a = Hypothesis("offset", "anchor_id"), Hypothesis("scale", "anchor_id", "true_distance_m")
     assert contains(Hypothesis("drift", "anchor_id", "time_s"), off_a)
     assert contains(Hypothesis("spatial", "anchor_id", "tag_x_m"), sc_a)
-    assert not contains(sc_a, off_a) and not contains(off_a, sc_a)
+    assert contains(sc_a, off_a) and not contains(off_a, sc_a)  # a + k d contains the offset
+    assert not contains(Hypothesis("anchor_position", "anchor_id"), off_a)
     assert contains(Hypothesis("smooth", "global", "time_s"), Hypothesis("step", "global", "time_s"))
     assert contains(Hypothesis("spatial", "global", "tag_x_m"), Hypothesis("offset", "region"))
     assert contains(Combination((off_a, sc_a)), sc_a)
@@ -226,3 +227,20 @@ def test_encompassing_test_tells_a_step_from_a_drift():
     ev = encompassing_test(step, fit_hypothesis(step, d, y, rows), drift, fit_hypothesis(drift, d, y, rows), d, y, rows)
     assert ev[f"F({step.key} | {drift.key})"]["p_value"] < 1e-6  # the step adds to the drift
     assert ev[f"F({drift.key} | {step.key})"]["p_value"] > 1e-3  # the drift adds nothing to the step
+
+
+def test_a_scale_of_the_simulated_error_runs_in_the_simulator():
+    """The loop from the simulator may fit ``scale(simulated_error_m)``: the simulator hands every
+    link's own channel-and-detector error to the effects, so the written model runs there."""
+    from uwbml.sim.config import SimulationConfig
+    from uwbml.sim.simulator import simulate_links
+
+    n = 40
+    lb = LinkBatch.from_positions(np.tile([0, 0, 2.0], (n, 1)), np.c_[np.linspace(2, 12, n), np.zeros(n), np.ones(n)],
+                                  condition=np.array(["concrete"] * n))
+    spec = {"name": "scoped_bias", "params": {"mechanism": "scale", "covariate": "simulated_error_m", "default": [0.0, -0.5]}}
+    cfg = SimulationConfig(devices=("dw1000",), effects=(spec,), store_cir=False)
+    tab = simulate_links(lb, "dw1000", rng=3, config=cfg).table.to_pandas()
+    np.testing.assert_allclose(tab["truth_scoped_bias_m"], -0.5 * tab["truth_toa_error_m"], atol=1e-12)
+    np.testing.assert_allclose(tab["measured_distance_m"] - tab["true_distance_m"], 0.5 * tab["truth_toa_error_m"],
+                               atol=1e-9)

@@ -1,6 +1,6 @@
 # Channel/device configuration for kolakowski2018 fitted at CIR level (uwbml.diagnosis.cir_level).
 # Apply with uwbml.diagnosis.cir_level.CirSetup().with_overrides(overrides).
-# Held-out sessions: distance 0.966 -> 0.331, per-condition 1.828 -> 0.688, AUC 1.000 -> 0.903
+# Held-out sessions: distance 0.966 -> 0.317, per-condition 1.828 -> 0.618, AUC 1.000 -> 0.844
 device: dw1000
 condition_map:
   los: los
@@ -8,9 +8,17 @@ condition_map:
   ndp: ndp
 overrides:
   condition_map.nlos: metal
-  material.metal.direct_attenuation_db: 23.0
   device.link.noise_figure_db: 4.5
   device.link.cir_dynamic_range_db: null
+  channel.diffuse_tail:
+    gain_db_per_ns: -66.74786191286438
+    decay_ns: 14.595191631323065
+    extent_decays: 12.0
+    distance_exponent: 2.0
+    gain_spread_db: 7.20797235573709
+    decay_spread: 0.37601366732950237
+    spread_correlation: -0.8826801821073121
+  channel.dynamic_range_db: 25.0
   device.toa.first_path_index_quantiles:
   - 720.0060643627675
   - 745.3420018627675
@@ -33,15 +41,10 @@ overrides:
   - 752.6935643627675
   - 753.0646581127675
   - 816.0998753979237
-  channel.diffuse_tail:
-    gain_db_per_ns: -72.65183903553276
-    decay_ns: 12.415530855797025
-  device.toa.peak_alignment: 0.8
-  height_m: 0.8
-  device.centre_freq_hz: 3993600000.0
-  channel.k0_db: 0.0
+  device.toa.peak_alignment: 0.6
+  material.metal.direct_attenuation_db: 20.0
   device.accumulator:
-    gain_db: -17.973160276165167
+    gain_db: -12.546115861164783
     symbols_quantiles:
     - 948.0
     - 996.0
@@ -115,3 +118,4 @@ overrides:
     - 0.11231060606060606
     dc_spread_per_symbol: 0.036945043819941084
     quantise: false
+    agc_knee_dbm: -63.6633265038715

@@ -152,11 +152,13 @@ def attribute(
 
 def complement_pairs(scores: Sequence[HypothesisScore], hyps: Sequence[Hypothesis], d: Design, y: np.ndarray, folds,
                      *, fit_rows=None) -> list[Combination]:
-    """When a flexible hypothesis wins, its best simple part with the best complements.
+    """The best simple parts of the best single (or, failing those, the next best singles of other
+    mechanisms), each with the best complements for what it leaves.
 
     ``A`` is each of the :data:`COMPLEMENT_PARTS` best hypotheses that the best single contains
-    and that have at most 1 / :data:`COMPOSITE_RATIO` of its parameters; the space is scored once
-    more on what ``A`` leaves
+    and that have at most 1 / :data:`COMPOSITE_RATIO` of its parameters (completed, when there are
+    fewer, by the best singles of other mechanisms and scopes, not nested with the best and not
+    larger); the space is scored once more on what ``A`` leaves
     (``y`` minus ``A``'s held-out predictions), and ``A`` is paired with the
     :data:`COMPLEMENTS` best hypotheses for that remainder (a per-anchor scale plus a bias in
     one region, which a per-anchor spatial field contains, but whose region part is not
@@ -168,8 +170,20 @@ def complement_pairs(scores: Sequence[HypothesisScore], hyps: Sequence[Hypothesi
     top = ranked[0]
     simple = [s for s in ranked[1:] if contains(top.hypothesis, s.hypothesis)
               and COMPOSITE_RATIO * max(s.n_params, 1) <= top.n_params]
+    # when the best single is no composite of anything simpler, the next best singles of other
+    # mechanisms may each be half of a pair that beats it (a per-anchor offset plus a per-anchor
+    # scale, which a per-anchor anchor-position error imitates in a small room)
+    seen = {(s.hypothesis.mechanism, s.hypothesis.scope) for s in simple}
+    for s in ranked[1:]:
+        if len(simple) >= COMPLEMENT_PARTS:
+            break
+        key = (s.hypothesis.mechanism, s.hypothesis.scope)
+        if (key not in seen and s.n_params <= top.n_params and not contains(s.hypothesis, top.hypothesis)
+                and not contains(top.hypothesis, s.hypothesis)):
+            simple.append(s)
+            seen.add(key)
     out = []
-    for a in simple[:COMPLEMENT_PARTS]:  # the best parts much simpler than the composite
+    for a in simple[:COMPLEMENT_PARTS]:  # simple parts of the composite, or other singles
         rest = y - a.oos
         others = [h for h in hyps if h != a.hypothesis and not contains(a.hypothesis, h)
                   and not contains(h, a.hypothesis)]

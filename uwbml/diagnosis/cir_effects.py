@@ -23,7 +23,12 @@ setup is plain JSON/YAML.  Every effect is *fitted* before it is tried:
 * **matched** (one simulation): the amplitude scale, whose feature
   (``peak_per_rxpacc_db``) is linear in it (:func:`match_gain_db`);
 * **fitted against the simulation**: the room tail the simulation lacks (the
-  measured minus the simulated typical delay profile, :func:`estimate_diffuse_tail`);
+  measured minus the simulated typical delay profile, :func:`estimate_diffuse_tail`),
+  the same with a level that follows the link distance and a per-link level and
+  decay (:func:`estimate_link_tail`), the receiver's gain control (the chip's RX
+  level per session against the simulated received power,
+  :func:`estimate_gain_compression`), fewer 802.15.4a clusters with the link
+  tail refitted;
 * **searched**: a parameter without a direct estimator (802.15.4a environment and
   cluster parameters, K-factor, ray dynamic range, pulse bandwidth, CIR noise
   floor, leading-edge threshold, buffer alignment, NLOS material) takes the
@@ -76,6 +81,9 @@ __all__ = [
     "coloured_share",
     "estimate_centre_frequency",
     "estimate_diffuse_tail",
+    "estimate_link_tail",
+    "estimate_gain_compression",
+    "fit_gain_compression",
     "median_delay_profile",
     "match_gain_db",
     "search_parameter",
@@ -163,6 +171,214 @@ def estimate_diffuse_tail(ctx: FitContext, *, tau_ns: tuple[float, float] = (30.
         return None
     g0 = np.exp(icpt) / pulse_energy_ns(dev)
     return {"channel.diffuse_tail": {"gain_db_per_ns": float(10.0 * np.log10(g0)), "decay_ns": float(-1.0 / slope)}}
+
+
+def _compression_power(setup: CirSetup, device_id: str | None, sim_rows: pd.DataFrame) -> np.ndarray:
+    """Per simulated row, the power factor ``1 / (1 + P / P_knee)`` of the gain control
+    (:func:`~uwbml.sim.accumulator.gain_compression` squared; ones without one)."""
+    from ..sim.accumulator import gain_compression
+
+    knee = setup.get("device.accumulator.agc_knee_dbm", device_id) if setup.get("device.accumulator", device_id) else None
+    p = 10.0 ** (sim_rows["truth_rx_power_dbm"].to_numpy(dtype=float) / 10.0)
+    return gain_compression(p, knee) ** 2
+
+
+def _session_of(frame: pd.DataFrame, sim_rows: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Session labels of the measured rows and of their simulated counterparts (``epoch`` is
+    the measured row's position)."""
+    sess = frame["session"].astype(str).to_numpy() if "session" in frame.columns else np.full(len(frame), "s")
+    return sess, sess[sim_rows["epoch"].to_numpy()]
+
+
+def fit_gain_compression(rx_in_dbm: np.ndarray, rx_out_dbm: np.ndarray, *, step_db: float = 0.25):
+    """Knee ``k`` and offset ``c`` of ``out = in + c - 10 log10(1 + 10^((in - k) / 10))``.
+
+    Least squares over a grid of knees (``step_db``) from 30 dB below the
+    weakest input to 10 dB above the strongest, the offset in closed form
+    (the mean residual).  Returns ``(k, c, rms)``; ``k`` None when the best
+    knee lies above the strongest input (no compression in these data).
+    """
+    x = np.asarray(rx_in_dbm, dtype=float)
+    y = np.asarray(rx_out_dbm, dtype=float)
+    ok = np.isfinite(x) & np.isfinite(y)
+    x, y = x[ok], y[ok]
+    if x.size < 3:
+        raise ValueError(f"fit_gain_compression needs >= 3 finite (input, output) pairs, got {x.size}")
+    best = (None, float(np.mean(y - x)), float(np.std(y - x)))  # linear: no knee
+    for k in np.arange(x.min() - 30.0, x.max() + 10.0 + 1e-9, step_db):
+        r = y - x + 10.0 * np.log10(1.0 + 10.0 ** ((x - k) / 10.0))
+        rms = float(np.std(r))
+        if rms < best[2] - 1e-9:
+            best = (float(k), float(np.mean(r)), rms)
+    k, c, rms = best
+    if k is not None and k >= x.max():
+        return None, float(np.mean(y - x)), float(np.std(y - x))
+    return k, c, rms
+
+
+def estimate_gain_compression(ctx: FitContext, *, min_sessions: int = 4) -> dict[str, Any] | None:
+    """The receiver gain control's knee (``device.accumulator.agc_knee_dbm``), from the chip's
+    own RX level.
+
+    Per fit session, the median measured ``rx_power_dbm`` (the chip's estimate,
+    DW1000 UM 4.7.2, computed from the dump: what the gain control left of the
+    received power) against the median received power the simulation gives
+    the same geometry (``truth_rx_power_dbm``, the current setup without
+    compression): :func:`fit_gain_compression`.  One point per session (a
+    session's rows share one channel).  The per-symbol gain is re-matched with
+    the knee in place.  None without ``rx_power_dbm``, an accumulator, or a
+    knee inside the data.
+    """
+    if ctx.simulate_rows is None or "rx_power_dbm" not in ctx.frame.columns:
+        return None
+    if ctx.setup.get("device.accumulator", ctx.device_id) is None:
+        return None
+    base = _with(ctx, _accumulator(ctx, agc_knee_dbm=None))
+    sim = ctx.simulate_rows(base.setup)
+    sess_m, sess_s = _session_of(ctx.frame, sim)
+    y = pd.Series(ctx.frame["rx_power_dbm"].to_numpy(dtype=float)).groupby(sess_m).median()
+    x = pd.Series(sim["truth_rx_power_dbm"].to_numpy(dtype=float)).groupby(sess_s).median()
+    both = sorted(set(y.index) & set(x.index))
+    if len(both) < min_sessions:
+        return None
+    knee, _, _ = fit_gain_compression(x[both].to_numpy(), y[both].to_numpy())
+    if knee is None:
+        return None
+    out = _accumulator(base, agc_knee_dbm=knee)
+    out["device.accumulator"]["gain_db"] = match_gain_db(_with(base, out))
+    return out
+
+
+def _exp_fit(tau: np.ndarray, pm: np.ndarray, ps: np.ndarray, tau_ns: tuple[float, float]):
+    """``(slope, intercept)`` of ``log(pm - ps)`` over ``tau_ns`` (weighted by ``sqrt(pm)``, where
+    positive), or None (fewer than half the delays positive, or no decay)."""
+    sel = (tau >= tau_ns[0]) & (tau <= tau_ns[1])
+    diff = (pm - ps)[sel]
+    pos = diff > 0
+    if pos.sum() < max(3, 0.5 * sel.sum()):
+        return None
+    slope, icpt = np.polyfit(tau[sel][pos], np.log(diff[pos]), 1, w=np.sqrt(np.maximum(pm[sel][pos], 0.0)))
+    return (float(slope), float(icpt)) if slope < 0 else None
+
+
+def estimate_link_tail(
+    ctx: FitContext,
+    *,
+    distance_exponent: float = 0.0,
+    per_link: bool = True,
+    extent_decays: float = 12.0,
+    tau_ns: tuple[float, float] = (30.0, 120.0),
+    min_sessions: int = 4,
+    base_rows: pd.DataFrame | None = None,
+) -> dict[str, Any] | None:
+    """A late response with its own level and decay per link (:class:`~uwbml.channel.reverb.DiffuseTail`
+    with ``distance_exponent``, ``gain_spread_db``, ``decay_spread``).
+
+    As :func:`estimate_diffuse_tail`, but refitted from the current setup
+    *without* its tail (the whole late response the rest of the channel lacks),
+    every row's profile taken to the input of the receiver (divided by its gain
+    control's power factor, that of the row's simulated counterpart for a
+    measured row) and to 1 m (times ``d^distance_exponent``): the pooled
+    measured minus simulated median profile gives the level at 1 m and the
+    decay.  With ``per_link`` the same fit per fit session (one static channel
+    each) gives a level and decay per session, whose std (dB, and of ``ln
+    decay``) and correlation are the link-to-link spread (at least
+    ``min_sessions`` sessions with a decaying excess; else no spread).  The
+    tail runs to ``extent_decays`` decays (the receiver floor cuts it where it
+    matters).  None when the pooled profile has no decaying excess.
+    """
+    if ctx.simulate_rows is None:
+        return None
+    if distance_exponent and "true_distance_m" not in ctx.frame.columns:
+        return None
+    base = ctx.setup.with_overrides({"channel.diffuse_tail": None}, ctx.device_id)
+    sim = ctx.simulate_rows(base) if base_rows is None else base_rows
+    dev = _device(base, ctx.frame)
+    gain = 0.0 if dev.accumulator is None else dev.accumulator.gain_db
+    g2_sim = _compression_power(base, ctx.device_id, sim)
+    g2_meas = np.ones(len(ctx.frame))
+    g2_meas[sim["epoch"].to_numpy()] = g2_sim
+    d_meas = ctx.frame["true_distance_m"].to_numpy(dtype=float) if distance_exponent else np.ones(len(ctx.frame))
+    d_sim = d_meas[sim["epoch"].to_numpy()]
+    scale_m = d_meas**distance_exponent / g2_meas
+    scale_s = d_sim**distance_exponent / g2_sim
+    tau, pm = median_delay_profile(ctx.frame, dev, gain_db=gain, row_scale=scale_m)
+    _, ps = median_delay_profile(sim, dev, gain_db=gain, row_scale=scale_s)
+    fit = _exp_fit(tau, pm, ps, tau_ns)
+    if fit is None:
+        return None
+    e_pulse = pulse_energy_ns(dev)
+    out = {"gain_db_per_ns": float(10.0 * np.log10(np.exp(fit[1]) / e_pulse)), "decay_ns": float(-1.0 / fit[0]),
+           "extent_decays": float(extent_decays), "distance_exponent": float(distance_exponent)}
+    if per_link:
+        sess_m, sess_s = _session_of(ctx.frame, sim)
+        levels, decays = [], []
+        for name in sorted(set(sess_m)):
+            m, k = sess_m == name, sess_s == name
+            if m.sum() < 5 or k.sum() < 5:
+                continue
+            _, pm_s = median_delay_profile(ctx.frame[m], dev, gain_db=gain, row_scale=scale_m[m])
+            _, ps_s = median_delay_profile(sim[k], dev, gain_db=gain, row_scale=scale_s[k])
+            f = _exp_fit(tau, pm_s, ps_s, tau_ns)
+            if f is not None:
+                levels.append(10.0 * np.log10(np.exp(f[1]) / e_pulse))
+                decays.append(np.log(-1.0 / f[0]))
+        if len(levels) >= min_sessions:
+            lv, dc = np.asarray(levels), np.asarray(decays)
+            r = float(np.corrcoef(lv, dc)[0, 1]) if lv.std() > 0 and dc.std() > 0 else 0.0
+            out.update(gain_spread_db=float(lv.std(ddof=1)), decay_spread=float(dc.std(ddof=1)),
+                       spread_correlation=float(np.clip(r, -1.0, 1.0)))
+    return {"channel.diffuse_tail": out}
+
+
+def _fit_link_tail(ctx: FitContext) -> dict[str, Any] | None:
+    """:func:`estimate_link_tail` with the level independent of the link distance (a reverberant
+    room) or following the direct path (``d^-2``), with or without a per-link spread: the one
+    with the lowest W/IQR of the tail features."""
+    if ctx.simulate_rows is None:
+        return None
+    base = ctx.setup.with_overrides({"channel.diffuse_tail": None}, ctx.device_id)
+    rows = ctx.simulate_rows(base)
+    best, best_d = None, np.inf
+    for n in (0.0, 2.0):
+        for spread in (False, True):
+            ov = estimate_link_tail(ctx, distance_exponent=n, per_link=spread, base_rows=rows)
+            if ov is None:
+                continue
+            d = ctx.distance(ctx.simulate(ctx.setup.with_overrides(ov, ctx.device_id)), _TAIL)
+            if d < best_d - 1e-12:
+                best, best_d = ov, d
+    return _refit_dependents(ctx, best)
+
+
+def _fit_sv_thinning(ctx: FitContext) -> dict[str, Any] | None:
+    """Fewer 802.15.4a clusters (``Lmean`` 1, 2 or 3, below the current one), the late response
+    they carried left to the link tail, refitted for each (:func:`estimate_link_tail`, with the
+    current tail's options; no tail: the clusters alone).  The value with the lowest W/IQR of the
+    shape and tail features, if below the current setup's."""
+    from ..channel.sv import load_environment
+
+    cur_sv = dict(ctx.setup.get("channel.sv_overrides", ctx.device_id) or {})
+    lmean = cur_sv.get("Lmean", load_environment(ctx.setup.channel.environment).Lmean)
+    tail = ctx.setup.channel.diffuse_tail
+    feats = _SHAPE + _TAIL
+    best, best_d = None, ctx.distance(ctx.simulate(ctx.setup), feats)
+    for value in (1.0, 2.0, 3.0):
+        if value >= lmean:
+            continue
+        ov: dict[str, Any] = {"channel.sv_overrides": {**cur_sv, "Lmean": value}}
+        trial = _with(ctx, ov)
+        if tail is not None:
+            t = estimate_link_tail(trial, distance_exponent=tail.distance_exponent,
+                                   per_link=tail.gain_spread_db > 0 or tail.decay_spread > 0,
+                                   extent_decays=max(tail.extent_decays, 12.0))
+            if t is None:
+                continue
+            ov.update(t)
+        d = ctx.distance(ctx.simulate(ctx.setup.with_overrides(ov, ctx.device_id)), feats)
+        if d < best_d - 1e-12:
+            best, best_d = ov, d
+    return _refit_dependents(ctx, best)
 
 
 # ---------------------------------------------------------------------------
@@ -284,6 +500,10 @@ def _fit_tail(ctx):
     return _refit_dependents(ctx, estimate_diffuse_tail(ctx))
 
 
+def _fit_gain_compression(ctx):
+    return _refit_dependents(ctx, estimate_gain_compression(ctx))
+
+
 def _fit_centre(ctx):
     f = estimate_centre_frequency(ctx.frame)
     if f is None or f == ctx.setup.get("device.centre_freq_hz", ctx.device_id):
@@ -361,6 +581,15 @@ CANDIDATES: Mapping[str, CirCandidate] = {c.name: c for c in (
     CirCandidate("centre_frequency", "RF channel of the recording (diag Chan, DW1000 UM Table 59)", _fit_centre),
     CirCandidate("diffuse_tail", "the room's reverberant tail (uwbml.channel.reverb): the measured mean delay "
                  "profile minus the simulated one, fitted as an exponential after 30 ns", _fit_tail),
+    CirCandidate("gain_compression", "the receiver's gain control: per-symbol amplitude compressed as "
+                 "1 / sqrt(1 + P / P_knee), the knee fitted to the chip's own RX level per fit session against "
+                 "the simulated received power; per-symbol gain re-matched", _fit_gain_compression),
+    CirCandidate("link_tail", "a late response with its own level and decay per link: level at 1 m and decay "
+                 "from the measured minus simulated median profile (the current tail removed), the level "
+                 "independent of distance or following the direct path, the link-to-link spread from the same fit "
+                 "per fit session (the best of the four by the tail features)", _fit_link_tail),
+    CirCandidate("sv_thinning", "fewer 802.15.4a clusters (Lmean 1..3), their late power left to the link tail, "
+                 "refitted", _fit_sv_thinning),
     CirCandidate("sv_cluster_rate", "802.15.4a cluster arrival rate Lam (searched, x 0.5 .. 8)",
                  _sv_searched("Lam", (0.5, 2.0, 4.0, 8.0), _SHAPE + _TAIL)),
     CirCandidate("sv_ray_decay", "802.15.4a intra-cluster decay gamma_0 (searched, x 0.5 .. 3)",
@@ -376,7 +605,8 @@ CANDIDATES: Mapping[str, CirCandidate] = {c.name: c for c in (
                  _searched("height_m", (0.5, 0.8, 1.6, 2.0), ("rise_time_ns", "fp_to_peak_ns", "fp_width_ns",
                                                              "peak_count"))),
     CirCandidate("pulse_bandwidth", "Gaussian pulse bandwidth (searched)",
-                 _searched("device.pulse_bandwidth_hz", (350e6, 420e6, 600e6, 700e6), ("fp_width_ns", "rise_time_ns"))),
+                 _searched("device.pulse_bandwidth_hz", (250e6, 300e6, 350e6, 420e6, 600e6, 700e6),
+                           ("fp_width_ns", "rise_time_ns"))),
     CirCandidate("cir_noise_floor", "signal-dependent CIR noise floor, dB below the peak (searched; None: off)",
                  _searched("device.link.cir_dynamic_range_db", (None, 35.0, 40.0, 45.0, 50.0),
                            ("peak_to_noise_db", "energy"))),
@@ -391,12 +621,13 @@ CANDIDATES: Mapping[str, CirCandidate] = {c.name: c for c in (
 
 #: feature -> candidate effects that can move it, most direct first (docs/diagnosis.md, "CIR level")
 TRACE_TABLE: Mapping[str, tuple[str, ...]] = {
-    "rxpacc": ("accumulator_saturation", "accumulator_symbols", "accumulator_gain"),
+    "rxpacc": ("accumulator_saturation", "accumulator_symbols", "accumulator_gain", "gain_compression"),
     "saturated_taps": ("accumulator_saturation", "accumulator_gain"),
-    "peak_per_rxpacc_db": ("accumulator_gain", "centre_frequency", "accumulator_saturation"),
-    "noise_per_sqrt_rxpacc": ("accumulator_noise", "accumulator_saturation", "accumulator_symbols"),
-    "peak_to_noise_db": ("accumulator_noise", "cir_noise_floor", "accumulator_saturation", "accumulator_gain"),
-    "energy": ("accumulator_noise", "cir_noise_floor", "accumulator_gain"),
+    "peak_per_rxpacc_db": ("accumulator_gain", "gain_compression", "centre_frequency", "accumulator_saturation"),
+    "noise_per_sqrt_rxpacc": ("accumulator_noise", "accumulator_saturation", "accumulator_symbols", "gain_compression"),
+    "peak_to_noise_db": ("accumulator_noise", "cir_noise_floor", "accumulator_saturation", "accumulator_gain",
+                         "gain_compression"),
+    "energy": ("accumulator_noise", "cir_noise_floor", "accumulator_gain", "gain_compression"),
     "dc_offset_db": ("accumulator_dc",),
     "noise_lag1_corr": ("noise_colour", "accumulator_noise"),
     "pre_fp_db": ("lde_threshold", "pulse_template", "lde_noise_multiple", "noise_colour"),
@@ -406,9 +637,12 @@ TRACE_TABLE: Mapping[str, tuple[str, ...]] = {
     "fp_to_peak_db": ("lde_threshold", "lde_noise_multiple", "nlos_attenuation", "k_factor"),
     "fp_to_peak_ns": ("lde_threshold", "lde_noise_multiple", "nlos_attenuation", "ground_reflection", "node_height",
                       "environment"),
-    "peak_count": ("environment", "k_factor", "pulse_template", "ray_dynamic_range"),
-    "med_ns": ("environment", "nlos_material", "k_factor", "ray_dynamic_range"),
-    "rms_delay_spread_ns": ("diffuse_tail", "environment", "k_factor", "ray_dynamic_range", "nlos_material"),
-    "tail_slope_db_per_ns": ("diffuse_tail", "environment", "ray_dynamic_range", "k_factor"),
-    "tail_level_db": ("diffuse_tail", "k_factor", "environment", "ray_dynamic_range", "accumulator_noise"),
+    "peak_count": ("environment", "k_factor", "pulse_template", "ray_dynamic_range", "sv_thinning"),
+    "med_ns": ("environment", "nlos_material", "k_factor", "ray_dynamic_range", "sv_thinning"),
+    "rms_delay_spread_ns": ("diffuse_tail", "link_tail", "sv_thinning", "environment", "k_factor",
+                            "ray_dynamic_range", "nlos_material"),
+    "tail_slope_db_per_ns": ("diffuse_tail", "link_tail", "sv_thinning", "environment", "ray_dynamic_range",
+                             "k_factor"),
+    "tail_level_db": ("diffuse_tail", "link_tail", "sv_thinning", "k_factor", "environment", "ray_dynamic_range",
+                      "accumulator_noise"),
 }

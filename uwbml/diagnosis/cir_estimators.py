@@ -495,10 +495,11 @@ def pulse_energy_ns(dev: DeviceProfile) -> float:
 
 
 def median_delay_profile(
-    frame: pd.DataFrame, dev: DeviceProfile, *, gain_db: float, max_delay_ns: float = 150.0, block_taps: int = 10
+    frame: pd.DataFrame, dev: DeviceProfile, *, gain_db: float, max_delay_ns: float = 150.0, block_taps: int = 10,
+    row_scale: np.ndarray | None = None,
 ):
     """Typical noise-subtracted tap power after the first path, as a power gain re the
-    transmitted power.
+    transmitted power (each row times ``row_scale``, shape (len(frame),), where given).
 
     Each row's taps ``k`` after ``floor(fp_index)`` give ``(|h_k - dc|^2 - 2 sd^2) /
     (N 10^((A + gain_db) / 20))^2 / P_tx`` (UM 4.7.1's scale, ``dc`` and ``sd`` from
@@ -530,6 +531,8 @@ def median_delay_profile(
     h = np.take_along_axis(re, idx, axis=1) + 1j * np.take_along_axis(im, idx, axis=1) - dc[:, None]
     scale = (n * 10.0 ** ((pf.a_db + gain_db) / 20.0)) ** 2 * tx_power_mw(dev)
     p = (np.abs(h) ** 2 - 2.0 * sd[:, None] ** 2) / scale[:, None]
+    if row_scale is not None:
+        p = p * np.asarray(row_scale, dtype=float)[:, None]
     p = p[np.isfinite(p).all(axis=1)]
     nb = k // block_taps
     blocks = p[:, : nb * block_taps].reshape(len(p), nb, block_taps).mean(axis=2)

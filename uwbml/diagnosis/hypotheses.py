@@ -1118,7 +1118,7 @@ def contains_one(big: Hypothesis, small: Hypothesis) -> bool:
     if not _scope_contains(big.scope, small.scope):
         return False
     if ms == "offset":
-        return mb in ("offset", "drift", "step", "smooth", "level")
+        return mb in ("offset", "scale", "drift", "step", "smooth", "level")
     if mb in ("smooth", "level"):  # curves in the same covariate, whatever their knots
         return ms in ("drift", "step", "scale", "smooth", "level") and big.covariate == small.covariate
     if mb == ms and mb in ("scale", "drift", "step"):

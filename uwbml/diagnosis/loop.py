@@ -22,7 +22,9 @@ itself as the model), so the residual is ``measured - predicted``.  Each step
    (:func:`uwbml.diagnosis.model.resimulate`); the step's RMSE / MAE / P95 are those
    of ``measured - re-simulated`` over the held-out rows;
 5. stops when nothing explains, the best hypothesis lowers the CV RMSE by less than
-   :data:`MIN_STEP_GAIN`, or ``max_steps``.
+   :data:`MIN_STEP_GAIN`, or ``max_steps``; then **revises**: each step is re-chosen with the
+   others in the model and swapped, simplified (to a hypothesis it contains) or dropped when
+   the joint CV score says so (``revisions``).
 
 The report carries the data's own noise floor (:func:`uwbml.diagnosis.noise.noise_floor`),
 ``final["ratio_to_noise"]`` and the ``verdict``: ``closed`` when the final RMSE is within
@@ -48,11 +50,11 @@ from .hypotheses import (
     Combination,
     Design,
     backfit,
+    contains,
     cross_validate_combination,
     enumerate_hypotheses,
     hypothesis_spec,
     n_params,
-    select,
 )
 from .model import RangeModel, model_covariates, predict_offsets, resimulate, simulated_errors
 from .noise import link_keys, noise_floor
@@ -281,6 +283,19 @@ def _with_session_time(df: pd.DataFrame) -> pd.DataFrame:
     return df.assign(time_in_session_s=t - t.groupby(df["session"].astype(str)).transform("min"))
 
 
+#: a revision may make the joint CV RMSE worse by at most this share, and only for fewer parameters
+REVISION_TOLERANCE = 0.01
+
+
+def _better(new, current) -> bool:
+    """Whether a revised model replaces the current one: a lower joint CV RMSE, or one at most
+    :data:`REVISION_TOLERANCE` higher with fewer parameters.  (Not the fold-to-fold standard
+    error: with a few heavy-tailed folds it can call a clearly worse model a tie.)"""
+    if new.cv_rmse_m < current.cv_rmse_m:
+        return True
+    return new.n_params < current.n_params and new.cv_rmse_m <= (1.0 + REVISION_TOLERANCE) * current.cv_rmse_m
+
+
 def _specs(model: RangeModel, hyps, params) -> list[dict[str, Any]]:
     return _labels(model, [hypothesis_spec(h, p) for h, p in zip(hyps, params, strict=True)])
 
@@ -487,11 +502,25 @@ def diagnose(
             cand = att["selection"]["chosen"].hypothesis
             if cand != old:
                 swapped = joint(others[:j] + [cand] + others[j:])
-                if select([current, swapped])["chosen"] is swapped:  # better jointly, or as good and simpler
+                if _better(swapped, current):  # better jointly, or as good and simpler
                     revisions.append({"step": j + 1, "replaced": old.key, "by": cand.key,
                                       "cv_rmse_before_m": current.cv_rmse_m, "cv_rmse_after_m": swapped.cv_rmse_m})
                     found[j] = {**found[j], "h": cand, "att": att, "residual": r_j}
                     current = swapped
+                    j += 1
+                    continue
+            # the simplest hypothesis inside the step that does as well jointly (the one-SE rule on
+            # the whole model: a per-anchor curve in distance gives way to the per-anchor line it holds)
+            old_k = next((sc.n_params for sc in att["scores"] if sc.hypothesis == old), None)
+            inner = sorted((sc for sc in att["scores"] if sc.hypothesis != old and contains(old, sc.hypothesis)
+                            and old_k is not None and sc.n_params < old_k), key=lambda sc: sc.score_m)
+            if inner:
+                simpler = joint(others[:j] + [inner[0].hypothesis] + others[j:])
+                if _better(simpler, current):
+                    revisions.append({"step": j + 1, "simplified": old.key, "to": inner[0].hypothesis.key,
+                                      "cv_rmse_before_m": current.cv_rmse_m, "cv_rmse_after_m": simpler.cv_rmse_m})
+                    found[j] = {**found[j], "h": inner[0].hypothesis, "att": att, "residual": r_j}
+                    current = simpler
                     j += 1
                     continue
             if cand == old:

@@ -271,6 +271,9 @@ def _closed_loop_markdown(c: dict) -> list[str]:
           f"| 0 | geometry only | | {b['rmse_m']:.3f} | {b['mae_m']:.3f} | {b['p95_abs_m']:.3f} |"]
     for k, s in enumerate(c["steps"], 1):
         L.append(f"| {k} | {s['effect']} | {s['explained']} | {s['rmse_m']:.3f} | {s['mae_m']:.3f} | {s['p95_abs_m']:.3f} |")
+    if c.get("noise_floor_m") is not None:
+        L += ["", f"Verdict **{c.get('verdict')}**: final RMSE {c['final']['rmse_m']:.3f} m against the data's own "
+                  f"noise floor {c['noise_floor_m']:.3f} m (closed within 1.3x)."]
     return L + [""]
 
 

@@ -14,7 +14,7 @@ Mechanisms (the offset of a row is ``basis(row) . coefficients[level(row)]``):
 mechanism  basis (columns)                                  covariate
 ========== ================================================ =====================
 offset     ``1``                                            --
-scale      ``x`` (error proportional to the distance)       ``true_distance_m``
+scale      ``1, x`` (error linear in the distance)          ``true_distance_m``
 drift      ``1, x - t_ref_s`` (linear in time)              a time column
 step       ``1, [x >= change]`` (a change point)            a time column
 smooth     piecewise-linear hat basis on ``knots``          any numeric column
@@ -69,9 +69,9 @@ GROUP_SCOPES = ("anchor_id", "tag_id", "device", "session", "condition")
 
 def n_basis(mechanism: str, knots=(), knots_y=()) -> int:
     """Number of basis columns (coefficients per level) of a mechanism."""
-    if mechanism in ("offset", "scale"):
+    if mechanism == "offset":
         return 1
-    if mechanism in ("drift", "step"):
+    if mechanism in ("scale", "drift", "step"):
         return 2
     if mechanism in ("smooth", "level"):
         return len(knots)
@@ -105,7 +105,7 @@ def mechanism_basis(
     mechanism : str
         One of :data:`MECHANISMS`.
     x : ndarray of shape (n,), optional
-        The mechanism's covariate (distance in m for ``scale``, time in s for
+        The mechanism's covariate (distance in m for ``scale``: ``a + k d``, time in s for
         ``drift`` / ``step``, the curve's covariate, the tag's x in m for
         ``spatial``); not needed for ``offset``.
     y : ndarray of shape (n,), optional
@@ -130,8 +130,8 @@ def mechanism_basis(
         return np.ones((int(rows), 1))
     x = np.asarray(x, float)
     fin = np.isfinite(x)
-    if mechanism == "scale":
-        return np.where(fin, x, 0.0)[:, None]
+    if mechanism == "scale":  # an antenna-delay-like intercept and a clock-offset-like slope
+        return np.stack([fin.astype(float), np.where(fin, x, 0.0)], axis=1)
     if mechanism == "drift":
         return np.stack([fin.astype(float), np.where(fin, x - t_ref_s, 0.0)], axis=1)
     if mechanism == "step":
