@@ -52,6 +52,7 @@ def _cmd_import(args) -> int:
             raise ConfigError(f"unknown format {fmt!r}; known: {', '.join(sorted([*IMPORTERS, 'csv']))}")
         src = args.src or data_root(args.data_root) / DATA_FOLDERS.get(fmt, fmt)
         res = IMPORTERS[fmt](src, progress=not args.quiet)
+    _plausible(res.frame, str(args.src or DATA_FOLDERS.get(fmt, fmt)))
     skipped = {k: int(v) for k, v in (res.counts.get("skipped") or {}).items()}
     writer = ShardWriter(args.out, dataset_name=fmt, meta={"format": fmt, "source": str(args.src or "data root")}, n_shards=1)
     writer.write_shard(0, res.frame, skipped=skipped)
@@ -128,8 +129,11 @@ def _cmd_calibrate(args) -> int:
         if not args.data or len(args.data) != 2:
             raise ConfigError("usage: uwbml calibrate apply CALIBRATION.json DATA --out DIR")
         cal = load_calibration(args.data[0])
-        df = _read_frame(args.data[1], "calibrate apply")
+        raw = cal.to_dict().get("kind") == "antenna_delay"  # raw ranges in, plausible ranges out
+        df = _read_frame(args.data[1], "calibrate apply", skip=_raw_range_checks() if raw else ())
         out = cal.apply(df)
+        if raw:
+            _plausible(out, f"{args.data[1]} after {args.data[0]}")
         writer = ShardWriter(args.out, dataset_name="calibrated", n_shards=1,
                              meta={"command": "calibrate apply", "calibration": str(args.data[0]), "source": str(args.data[1])})
         writer.write_shard(0, out)
@@ -138,7 +142,8 @@ def _cmd_calibrate(args) -> int:
         return 0
     if not args.data or len(args.data) != 1:
         raise ConfigError(f"usage: uwbml calibrate {args.kind} DATA --out DIR [--config CONFIG] [--set KEY=VALUE]")
-    df = _read_frame(args.data[0], f"calibrate {args.kind}")
+    df = _read_frame(args.data[0], f"calibrate {args.kind}",
+                     skip=_raw_range_checks() if args.kind == "antenna-delay" else ())
     cal = calibrate(args.kind, df, config=args.config, **_parse_overrides(args.set))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -152,7 +157,26 @@ def _cmd_calibrate(args) -> int:
 VERIFY_SHARDS = True
 
 
-def _read_frame(path: str, what: str):
+#: refuse data whose units cannot be right (``--allow-implausible`` turns it off)
+CHECK_PLAUSIBLE = True
+
+
+def _plausible(df, source: str, skip: tuple[str, ...] = ()):
+    if CHECK_PLAUSIBLE:
+        from .io.plausibility import check_plausible
+
+        check_plausible(df, source=source, skip=skip)
+    return df
+
+
+def _raw_range_checks() -> tuple[str, ...]:
+    """Checks not run on raw ranges that still carry the antenna delays (metres too long by a constant)."""
+    from .io.plausibility import RANGE_CHECKS
+
+    return RANGE_CHECKS
+
+
+def _read_frame(path: str, what: str, skip: tuple[str, ...] = ()):
     from .io import read_dataset, read_parquet
 
     src = Path(path)
@@ -160,9 +184,10 @@ def _read_frame(path: str, what: str):
         raise ConfigError(f"{what}: no such file or directory: {src}")
     try:
         # every shard's SHA-256 against its manifest unless --no-verify (pages carry CRCs either way)
-        return read_dataset(src, verify=VERIFY_SHARDS) if src.is_dir() else read_parquet(src)
+        df = read_dataset(src, verify=VERIFY_SHARDS) if src.is_dir() else read_parquet(src)
     except FileNotFoundError as exc:  # a directory without a shard manifest
         raise ConfigError(f"{what}: {exc}") from None
+    return _plausible(df, str(src), skip)
 
 
 def _cmd_train(args) -> int:
@@ -282,6 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--debug", action="store_true", help="on a failure, show the Python traceback")
     ap.add_argument("--no-verify", action="store_true",
                     help="skip the SHA-256 check of each shard against its manifest (faster; page CRCs still checked)")
+    ap.add_argument("--allow-implausible", action="store_true",
+                    help="skip the plausibility checks on read data (unit mistakes: ranges vs true distances and "
+                         "anchor geometry, powers vs the UWB emission limit; docs/reliability.md)")
     sub = ap.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("simulate", help="write a simulated measurement dataset (sharded parquet)")
@@ -403,8 +431,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    global VERIFY_SHARDS
+    global VERIFY_SHARDS, CHECK_PLAUSIBLE
     VERIFY_SHARDS = not args.no_verify
+    CHECK_PLAUSIBLE = not args.allow_implausible
     if args.data_root:
         import os
 

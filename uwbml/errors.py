@@ -14,6 +14,7 @@ __all__ = [
     "UnknownDeviceError",
     "SchemaError",
     "DataValidationError",
+    "ImplausibleDataError",
     "SimulationError",
     "CalibrationError",
     "CalibrationWarning",
@@ -41,6 +42,10 @@ class SchemaError(UwbmlError, ValueError):
 
 class DataValidationError(UwbmlError, ValueError):
     """Values out of physical range (negative distance, NaN CIR, wrong CIR length)."""
+
+
+class ImplausibleDataError(DataValidationError):
+    """Values that pass the contract but cannot be right together (a unit mistake, most often)."""
 
 
 class SimulationError(UwbmlError, RuntimeError):

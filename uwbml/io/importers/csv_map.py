@@ -407,6 +407,15 @@ def _convert(name: str, spec: dict, raw: pd.DataFrame, path: Path, decimal: str)
     unit = spec.get("unit")
     if unit is not None:
         kind = _unit_kind(name)
+        if kind == "power" and unit in ("mW", "W"):
+            bad = ~np.isnan(values) & (values <= 0)
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise DataValidationError(
+                    f"{path}: column {src!r}, line {i + 2}: value {col.iloc[i]!r} is no power in {unit} (must be > 0; "
+                    f"{int(bad.sum())} of {int((~np.isnan(values)).sum())} values are <= 0): are the values dBm "
+                    "already? map the column with unit: dBm"
+                )
         values = _to_dbm(values, unit) if kind == "power" else values * UNIT_FACTORS[kind][unit]
     if "scale" in spec:
         values = values * float(spec["scale"])
