@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from pydantic import ValidationError
+
 from .errors import ConfigError, UwbmlError
 
 __all__ = ["main", "build_parser"]
@@ -46,6 +48,8 @@ def _cmd_import(args) -> int:
     if fmt == "csv":
         if not args.map:
             raise ConfigError("uwbml import csv needs --map COLUMN_MAP.yaml (see configs/importers/example_csv_map.yaml)")
+        if not args.src:
+            raise ConfigError("uwbml import csv needs the CSV file: uwbml import csv FILE.csv --map MAP.yaml --out DIR")
         res = read_csv_mapped(args.src, args.map, delimiter=args.delimiter, decimal=args.decimal)
     else:
         if fmt not in IMPORTERS:
@@ -300,6 +304,28 @@ def _cmd_data(args) -> int:
     return 0
 
 
+def _seed(text: str) -> int:
+    """A ``--seed``: a non-negative integer (numpy's SeedSequence takes no negative entropy)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"a seed must be >= 0, got {value}")
+    return value
+
+
+def _count(text: str) -> int:
+    """A row count: a positive integer."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="uwbml", description="UWB ranging: simulate, detect, correct, evaluate.")
     ap.add_argument("--data-root", help="root of measured datasets (default: $UWBML_DATA, ../shared/datasets beside a checkout, "
@@ -315,14 +341,14 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="write a simulated measurement dataset (sharded parquet)")
     s.add_argument("config", help="simulation YAML, or the name of a packaged one (configs/experiments/: office_4anchor, ...)")
     s.add_argument("--out", required=True, help="output directory (resumable)")
-    s.add_argument("--seed", type=int, default=None, help="override the config's seed")
+    s.add_argument("--seed", type=_seed, default=None, help="override the config's seed")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_simulate)
 
     d = sub.add_parser("demo", help="the main job on the embedded default: simulate every device and report")
     d.add_argument("--out", default="out/demo", help="report directory (default out/demo)")
     d.add_argument("--quick", action="store_true", help="few links (a smoke run; noisy statistics)")
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--seed", type=_seed, default=0)
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(func=_cmd_demo)
 
@@ -349,7 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--groups", default=None,
                    help="CV group column (default: sessions of static geometries, time blocks of sessions with a "
                         "moving tag, else tag geometry)")
-    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--seed", type=_seed, default=0)
     g.add_argument("--no-cir", action="store_true",
                    help="skip the CIR-level comparison (run when the data has cir_re: measured vs simulated CIRs)")
     g.add_argument("--quick-cir", action="store_true", help="CIR level on a subsample with a shorter fit")
@@ -383,7 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("config", help="train YAML, or the name of a packaged one (configs/models/: dw1000-diag-gbt, dw1000-gbt, ...)")
     t.add_argument("--data", required=True, help="contract parquet file or shard directory (with CIRs and ground truth)")
     t.add_argument("--out", required=True, help="model directory (metadata.json + estimator files)")
-    t.add_argument("--seed", type=int, default=None, help="override the config's seed")
+    t.add_argument("--seed", type=_seed, default=None, help="override the config's seed")
     t.add_argument("--quiet", action="store_true", help="no progress lines")
     t.set_defaults(func=_cmd_train)
 
@@ -393,7 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
     ad.add_argument("--out", required=True, help="the adapted model directory")
     ad.add_argument("--labelled", action="store_true",
                     help="few-shot: use the data's ground truth (true_distance_m / positions, los / condition)")
-    ad.add_argument("--seed", type=int, default=0)
+    ad.add_argument("--seed", type=_seed, default=0)
     ad.set_defaults(func=_cmd_adapt)
 
     x = sub.add_parser("export", help="export a model directory's estimators for on-device use")
@@ -402,7 +428,7 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--out", default=None, help="output directory (default MODEL_DIR/onnx)")
     x.add_argument("--data", default=None,
                    help="parity rows from this dataset's representation (default: draws within the training feature ranges)")
-    x.add_argument("--rows", type=int, default=1000, help="parity rows (default 1000)")
+    x.add_argument("--rows", type=_count, default=1000, help="parity rows (default 1000)")
     x.set_defaults(func=_cmd_export)
 
     e = sub.add_parser("evaluate", help="cross-platform evaluation: train-device x test-device matrices, report")
@@ -451,10 +477,15 @@ def main(argv: list[str] | None = None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except UwbmlError as exc:
+    except (UwbmlError, ValidationError) as exc:
         if args.debug:
             raise
-        print(f"uwbml {args.command}: error: {exc}", file=sys.stderr)
+        if isinstance(exc, ValidationError):  # a model validated outside validate_model
+            from .config_files import format_validation_error
+
+            exc = f"invalid {exc.title}: {format_validation_error(exc)}"
+        msg = "; ".join(line.strip() for line in str(exc).splitlines() if line.strip())  # one line
+        print(f"uwbml {args.command}: error: {msg}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001 - one line for the user, the traceback with --debug
         if args.debug:

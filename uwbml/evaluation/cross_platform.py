@@ -184,7 +184,7 @@ class CrossPlatformConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
     name: str = "cross_platform"
-    seed: int = 0
+    seed: int = Field(default=0, ge=0, description="random seed (numpy SeedSequence entropy: a non-negative integer)")
     campaign: CampaignSpec = CampaignSpec()
     splits: SplitSpec = SplitSpec()
     pipelines: tuple[PipelineSpec, ...]

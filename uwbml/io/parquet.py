@@ -73,6 +73,34 @@ def _atomic_target(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True  # exists (another user's) or cannot tell: keep its file
+    return True
+
+
+def remove_stale_temps(directory: str | os.PathLike) -> list[str]:
+    """Delete the temporary files of writers that died mid-write (SIGKILL, power loss).
+
+    A shard or manifest is written to ``.NAME.tmp-PID`` and renamed into place, so
+    readers never see it; a writer killed before the rename leaves that file behind.
+    Files whose process is gone are removed (a live writer's are kept: several
+    processes may fill one folder).  Returns the names removed.
+    """
+    removed = []
+    for p in Path(directory).glob(".*.tmp-*"):
+        pid = p.name.rsplit(".tmp-", 1)[-1]
+        if pid.isdigit() and not _pid_alive(int(pid)):
+            with contextlib.suppress(FileNotFoundError):
+                p.unlink()
+                removed.append(p.name)
+    return sorted(removed)
+
+
 def _write_table(table: pa.Table, path: Path) -> None:
     table = table.combine_chunks()  # same content -> same pages, whatever the chunking
     table = table.replace_schema_metadata(
@@ -379,6 +407,7 @@ class ShardWriter:
             else:
                 self._store({})
                 self._created = True
+            self.removed_temps = remove_stale_temps(self.out_dir)
 
     # ---- manifest bookkeeping ------------------------------------------------
     @property

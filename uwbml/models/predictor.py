@@ -221,6 +221,30 @@ def _positive_column(est: Any) -> int:
     return len(classes) - 1
 
 
+
+def _check_metadata_shape(meta: dict, mpath: Path) -> None:
+    """The structure the loader walks: a clear error for a list where a mapping belongs."""
+
+    def need(value, kind, where):
+        if not isinstance(value, kind):
+            want = "a mapping" if kind is dict else "a string"
+            raise ModelFileError(f"{mpath}: {where} must be {want}, got {type(value).__name__} {value!r:.60}")
+
+    need(meta.get("representation"), dict, "'representation'")
+    estimators = meta.get("estimators")
+    if estimators is None:
+        return
+    need(estimators, dict, "'estimators'")
+    for head, info in estimators.items():
+        if info is None:
+            continue
+        need(info, dict, f"'estimators.{head}'")
+        files = info.get("files")
+        if files is not None:
+            need(files, dict, f"'estimators.{head}.files'")
+            for name, digest in files.items():
+                need(digest, str, f"'estimators.{head}.files.{name}'")
+
 class Predictor:
     """Detect and correct ranging errors with a saved representation + estimators.
 
@@ -651,6 +675,7 @@ class Predictor:
             raise ModelFileError(
                 f"{mpath}: schema_version {got!r}, this uwbml reads {SCHEMA_VERSION}"
             )
+        _check_metadata_shape(meta, mpath)
         try:
             rep_meta = meta["representation"]
             rep = _representation_from_state(rep_meta["name"], rep_meta.get("state") or {})

@@ -110,7 +110,7 @@ class TrainConfig(BaseModel):
     validation: ValidationSpec = ValidationSpec()
     #: the rule that keeps the default correction from doing harm (null: apply the model as is)
     correction_policy: PolicySpec | None = PolicySpec()
-    seed: int = 0
+    seed: int = Field(default=0, ge=0, description="random seed (numpy SeedSequence entropy: a non-negative integer)")
 
     @field_validator("representation", "classifier", "regressor", mode="before")
     @classmethod

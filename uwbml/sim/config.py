@@ -60,7 +60,7 @@ class SimulationConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
     name: str = "sim"
-    seed: int = 0
+    seed: int = Field(default=0, ge=0, description="random seed (numpy SeedSequence entropy: a non-negative integer)")
     mode: Literal["cir", "empirical", "ideal"] = "cir"
     devices: tuple[str, ...] = ("dw1000",)
     scene: str | dict[str, Any] = "ranging_1_10m"

@@ -32,6 +32,7 @@ import yaml
 from numpy.typing import ArrayLike
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from ..config_files import format_validation_error
 from ..errors import ConfigError, SimulationError
 from ..paths import config_dir
 from ..rng import RNGLike, as_generator
@@ -148,7 +149,7 @@ def _load_cached(path: str) -> EmpiricalErrorTable:
     try:
         return EmpiricalErrorTable.model_validate(raw)
     except ValidationError as exc:
-        raise ConfigError(f"invalid empirical error table {path}:\n{exc}") from exc
+        raise ConfigError(f"invalid empirical error table {path}: {format_validation_error(exc)}") from exc
 
 
 def _check_family(family: str) -> None:

@@ -48,7 +48,7 @@ from pydantic import (
     model_validator,
 )
 
-from ..config_files import read_yaml_mapping
+from ..config_files import format_validation_error, read_yaml_mapping
 from ..errors import ConfigError
 from ..paths import config_dir
 from ..rng import RNGLike, as_generator
@@ -70,6 +70,7 @@ __all__ = [
     "scene_from_dict",
     "list_scenes",
     "scene_links",
+    "check_link_distances",
     "assign_nlos_fraction",
     "wall_crossings",
     "cylinder_chords",
@@ -99,8 +100,12 @@ _MAX_TAG_POSITIONS = 5_000_000
 # links per chunk of the links x obstructions broadcasting
 _LINK_CHUNK = 1 << 15
 
-Vec2 = tuple[float, float]
-Vec3 = tuple[float, float, float]
+#: a coordinate: finite (NaN and inf are refused with the field's name)
+Coord = Annotated[float, Field(allow_inf_nan=False)]
+Vec2 = tuple[Coord, Coord]
+Vec3 = tuple[Coord, Coord, Coord]
+#: closest a tag position may come to an anchor (metres): a range needs two distinct nodes
+MIN_LINK_DISTANCE_M = 1e-3
 
 
 def _check_material(value: str) -> str:
@@ -429,7 +434,7 @@ def scene_from_dict(raw: object, source: str = "<dict>") -> Scene:
     try:
         return Scene.model_validate(raw)
     except ValidationError as exc:
-        raise ConfigError(f"invalid scene config {source}:\n{exc}") from exc
+        raise ConfigError(f"invalid scene config {source}: {format_validation_error(exc)}") from exc
 
 
 def load_scene(path_or_name: str | Path) -> Scene:
@@ -591,6 +596,30 @@ def scene_links(scene: Scene, rng: RNGLike = None) -> LinkBatch:
             "condition_source": np.full(n, "geometry"),
         },
     )
+
+
+
+def check_link_distances(scene: Scene, links: LinkBatch) -> None:
+    """Refuse a tag position on (within :data:`MIN_LINK_DISTANCE_M` of) an anchor: no range exists there.
+
+    Raises
+    ------
+    ConfigError
+        Naming the scene, the tag position, the anchor and how many links break it.
+    """
+    n_anchor = len(scene.anchors)
+    anchor_pos, tag_pos = links.anchor_pos_m, links.tag_pos_m
+    n = len(links)
+    gap = np.linalg.norm(anchor_pos - tag_pos, axis=1)
+    bad = ~(gap >= MIN_LINK_DISTANCE_M)  # NaN too (a trajectory that computes one)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ConfigError(
+            f"scene {scene.name!r}: tag position {i // n_anchor} {tuple(round(float(v), 4) for v in tag_pos[i])} "
+            f"is {'not finite' if not np.isfinite(gap[i]) else f'{gap[i]:.3g} m from'} anchor "
+            f"{str(links.anchor_id[i])!r}; a range needs the tag at least {MIN_LINK_DISTANCE_M:g} m from "
+            f"every anchor ({int(bad.sum())} of {n} links)"
+        )
 
 
 # ---------------------------------------------------------------------------

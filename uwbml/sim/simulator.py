@@ -623,11 +623,18 @@ def _reported_cir(dev: DeviceProfile, samples: np.ndarray) -> np.ndarray:
 
 def scene_batch(cfg: SimulationConfig, rng: RNGLike = None) -> LinkBatch:
     """The links of the configured scene with the configured conditions."""
-    from .scene import assign_nlos_fraction, load_scene, scene_from_dict, scene_links
+    from .scene import (
+        assign_nlos_fraction,
+        check_link_distances,
+        load_scene,
+        scene_from_dict,
+        scene_links,
+    )
 
     rng = as_generator(rng)
     scene = scene_from_dict(cfg.scene, source="<config scene>") if isinstance(cfg.scene, dict) else load_scene(cfg.scene)
     links = scene_links(scene, rng)
+    check_link_distances(scene, links)
     if cfg.nlos_fraction is not None:
         links = assign_nlos_fraction(links, cfg.nlos_fraction.q, rng, materials=cfg.nlos_fraction.materials)
     if cfg.condition is not None:

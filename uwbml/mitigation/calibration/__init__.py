@@ -107,8 +107,28 @@ def calibrate(kind: str, df, *, config: str | Path | None = None, **overrides):
     if kind == "antenna-delay":
         path = opts.pop("config_path", None)
         applied = opts.pop("applied_delay_units", 0.0)
+        _check_options(kind, mod.calibrate_from_frame, opts, config, skip=("applied_delay_units", "options"))
         return mod.calibrate_from_frame(df, applied_delay_units=applied, options=mod.load_antenna_delay_options(path), **opts)
-    return getattr(mod, cls_name).calibrate_from_frame(df, **opts)
+    fit = getattr(mod, cls_name).calibrate_from_frame
+    _check_options(kind, fit, opts, config)
+    return fit(df, **opts)
+
+
+def _check_options(kind: str, fit, opts: dict, config, skip: tuple[str, ...] = ()) -> None:
+    """Refuse an option the fitting function does not take (a typo in the YAML or a --set key)."""
+    import inspect
+
+    params = inspect.signature(fit).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return
+    known = sorted(k for k, p in params.items()
+                   if p.kind is p.KEYWORD_ONLY or (p.kind is p.POSITIONAL_OR_KEYWORD and k not in ("df", "cls", "self")))
+    known = [k for k in known if k not in skip]
+    unknown = sorted(set(opts) - set(known))
+    if unknown:
+        shown = ["lambda" if k == "lambda_" else k for k in known]  # the YAML spelling
+        where = f"config {config}" if config is not None else "the options"
+        raise ConfigError(f"calibrate {kind}: unknown option(s) {unknown} in {where}; known: {', '.join(shown)}")
 
 
 def calibration_from_dict(d: dict):

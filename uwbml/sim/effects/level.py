@@ -10,6 +10,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from ...config_files import format_validation_error
 from ...devices.profile import DeviceProfile
 from ...errors import ConfigError, DataValidationError, SimulationError
 from ...paths import config_dir
@@ -66,7 +67,7 @@ def _load_bias_table(path: str) -> RangeBiasTable:
     except (OSError, yaml.YAMLError) as exc:
         raise ConfigError(f"cannot read range-bias table {path}: {exc}") from exc
     except ValidationError as exc:
-        raise ConfigError(f"invalid range-bias table {path}:\n{exc}") from exc
+        raise ConfigError(f"invalid range-bias table {path}: {format_validation_error(exc)}") from exc
 
 
 def rsl_range_bias_m(rsl_dbm, rsl_points_dbm, bias_points_m) -> np.ndarray:
