@@ -318,6 +318,9 @@ def _numeric(
     if decimal != ".":
         text = text.str.replace(decimal, ".", regex=False)
     values = pd.to_numeric(text, errors="coerce").to_numpy(dtype=np.float64, na_value=np.nan)
+    # to_numeric parses "-0" as the integer 0: keep the sign the text has (a bit-exact round trip)
+    negative_zero = (values == 0) & text.str.startswith("-").fillna(False).to_numpy(dtype=bool)
+    values[negative_zero] = -0.0
     bad = np.isnan(values) & text.notna().to_numpy() & (text != "").to_numpy()
     if bad.any():
         i = int(np.argmax(bad))
