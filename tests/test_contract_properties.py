@@ -24,13 +24,10 @@ from hypothesis import strategies as st  # noqa: E402
 from uwbml.errors import DataValidationError, SchemaError, UwbmlError  # noqa: E402
 from uwbml.io import read_parquet, validated_table, write_parquet  # noqa: E402
 from uwbml.io.importers import read_csv_mapped  # noqa: E402
-from uwbml.io.schema import OPTIONAL_COLUMNS, REQUIRED_COLUMNS  # noqa: E402
 from uwbml.io.testing import make_frame  # noqa: E402
 
 SETTINGS = settings(max_examples=40, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-FLOAT64 = [n for n, t in {**dict(zip(REQUIRED_COLUMNS, [None] * len(REQUIRED_COLUMNS))), **OPTIONAL_COLUMNS}.items()
-           if n.endswith("_m")]
 DROPPABLE = ["tag_id", "tag_x_m", "tag_y_m", "tag_z_m", "true_distance_m", "los", "condition", "rx_power_dbm",
              "fp_power_dbm", "noise_std", "diag", "cir_re", "cir_im", "cir_period_ns", "fp_index"]
 TEXT = st.text(st.characters(blacklist_categories=("Cs",)), min_size=1, max_size=12)
