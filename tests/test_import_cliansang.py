@@ -65,7 +65,8 @@ def test_rows_levels_and_counts(dataset: Path) -> None:
         "duplicate_rows": 1,  # the second line of imbalanced.txt repeats the first
         "level_columns": {"balanced.txt": "swapped", "imbalanced.txt": "as_named"},
         "prf_mhz": {"balanced.txt": 64, "imbalanced.txt": 16},
-        "skipped": {"not_a_data_file": 1},
+        "skipped": {"not_txt_or_csv": 1, "not_a_data_file": 1},
+        "files_ignored": {"not_txt_or_csv": ["src.py"], "not_a_data_file": ["uwb_raw_test_dataset_diff_scen/ReadMe.txt"]},
     }
     rx, fp = levels((2200, 2300, 2250), 330, 122)
     np.testing.assert_allclose(df.rx_power_dbm.iloc[0], rx, atol=ATOL_DB)
@@ -165,3 +166,18 @@ def test_no_data_file(tmp_path: Path) -> None:
         read_cliansang(tmp_path)
     with pytest.raises(ConfigError, match="fp_excess_tol_db must be >= 0 dB"):
         read_cliansang(tmp_path, fp_excess_tol_db=-1)
+
+
+def test_a_contract_error_names_the_file_and_line(tmp_path: Path) -> None:
+    path = write(tmp_path / "d.csv", [row(5.36, 1), "", row(-2.0, 2)])  # a negative Dist
+    with pytest.raises(DataValidationError, match=rf"{path}, line 4: column 'Dist' is -2; a range cannot be negative"):
+        read_cliansang(tmp_path)
+
+
+def test_every_file_is_read_or_listed_with_a_reason(tmp_path: Path) -> None:
+    write(tmp_path / "d.csv", [row(5.36, 1)])
+    write(tmp_path / "e.CSV", [row(5.36, 1)])  # extension case differs: listed, not read
+    write(tmp_path / ".git" / "f.csv", [row(5.36, 1)])
+    res = read_cliansang(tmp_path)
+    assert res.counts["files"] == 1
+    assert res.counts["files_ignored"] == {"extension_case_differs": ["e.CSV"], "hidden": [".git/f.csv"]}

@@ -73,6 +73,7 @@ def test_rows_values_and_counts(dataset: Path) -> None:
         "rows": 4,
         "level_not_finite": 0,
         "skipped": {"other_file": 1, "blank_line": 1},
+        "files_ignored": {"other_file": ["notes.txt"]},
     }
     assert df.session.tolist() == ["part1", "part1", "part2", "part2"]
     assert df.epoch.tolist() == [0, 1, 0, 2]  # the data line, so the blank line leaves a gap
@@ -214,3 +215,21 @@ def test_power_constants_match_the_device_profile() -> None:
 
     formula = get_device("dw1000").power_formula
     assert DW1000_A_DB[64] == formula.a_db and DW1000_QUANT_BITS == formula.quant_bits
+
+
+def test_a_contract_error_names_the_part_file_and_line(tmp_path: Path) -> None:
+    # a negative RANGE passes the line parser (a finite number) but not the contract
+    bad = list(META_NLOS)
+    bad[1] = -0.5
+    path = write_part(tmp_path, 1, [line(META_LOS, 1), "", line(bad, 2)])
+    with pytest.raises(DataValidationError, match=rf"{path}, line 4: column 'measured_distance_m': distance -0.5 m"):
+        read_ewine(tmp_path)
+
+
+def test_every_file_is_read_or_listed_with_a_reason(tmp_path: Path) -> None:
+    write_part(tmp_path, 1, [line(META_LOS, 1)])
+    (tmp_path / "dataset" / "UWB_dataset_part2.csv").write_text(HEADER + "\n")  # case differs
+    (tmp_path / "dataset" / "old").mkdir()
+    res = read_ewine(tmp_path)
+    assert res.counts["files"] == 1
+    assert res.counts["files_ignored"] == {"name_case_differs": ["UWB_dataset_part2.csv"], "folder": ["old"]}

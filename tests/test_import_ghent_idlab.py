@@ -104,6 +104,7 @@ def test_rows_units_and_counts(dataset: Path) -> None:
             "features_university_hw_processed.csv": "m",
         },
         "skipped": {"meta_file": 1, "other_file": 1},
+        "files_ignored": {"meta_file": ["meta_IIoT_19.csv"], "other_file": ["README.md"]},
     }
     # mm -> m for IIoT, metres with a decimal comma for University
     np.testing.assert_allclose(
@@ -198,3 +199,19 @@ def test_malformed_files(tmp_path: Path) -> None:
     (tmp_path / "features_x.csv").unlink()
     with pytest.raises(ConfigError, match=r"no features_\*\.csv files"):
         read_ghent_idlab(tmp_path)
+
+
+def test_a_contract_error_names_the_features_file_and_line(tmp_path: Path) -> None:
+    path = write(tmp_path, "features_x.csv", UNI_HEADER,
+                 [uni_row("8,045", "6,269", 1, 0, "0", "1,776"), "", uni_row("-1,5", "6,269", 1, 0, "0", "1,776")])
+    with pytest.raises(DataValidationError, match=rf"{path}, line 4: column 'estimated_range' / 'real_rng' is -1.5"):
+        read_ghent_idlab(tmp_path)
+
+
+def test_every_file_is_read_or_listed_with_a_reason(dataset: Path) -> None:
+    write(dataset, "Features_IIoT_21.csv", IIOT_HEADER, [])  # case differs: listed, not read
+    (dataset / "plots").mkdir()
+    res = read_ghent_idlab(dataset)
+    assert res.counts["files"] == 3
+    assert res.counts["files_ignored"] == {"meta_file": ["meta_IIoT_19.csv"], "other_file": ["README.md"],
+                                           "name_case_differs": ["Features_IIoT_21.csv"], "folder": ["plots"]}

@@ -265,6 +265,32 @@ def test_dynamic_errors(tmp_path: Path) -> None:
         read_hanyang2025_dynamic(tmp_path)
 
 
+def test_dynamic_contract_error_names_the_range_file_and_line(tmp_path: Path) -> None:
+    case = _write_case(tmp_path)
+    a5 = case / "A5.csv"
+    lines = a5.read_text().splitlines()
+    f = lines[7].split(",")
+    f[6] = "-" + f[6]  # a negative distanceFromTag: a number, but no range
+    lines[7] = ",".join(f)
+    a5.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataValidationError, match=rf"{a5}, line 8: column 'measured_distance_m': distance -"):
+        read_hanyang2025_dynamic(tmp_path)
+
+
+def test_dynamic_lists_every_file_it_does_not_read(tmp_path: Path) -> None:
+    case = _write_case(tmp_path)
+    (case / "A5 (1).csv").write_text((case / "A5.csv").read_text())  # a copy: listed, not read twice
+    (case / "notes.txt").write_text("x")
+    (tmp_path / "Dynamic_measurements" / "nlos" / "Trajectory_B" / "Case_1").mkdir(parents=True)
+    (tmp_path / "Dynamic_measurements" / "nlos" / "Trajectory_B" / "Case_1" / "A3.csv").write_text("x")
+    res = read_hanyang2025_dynamic(tmp_path)
+    assert res.counts["files_ignored"] == {
+        "not_trajectory.csv_or_A<id>.csv": ["LOS/Trajectory_A/Case_1/A5 (1).csv", "LOS/Trajectory_A/Case_1/notes.txt"],
+        "condition_folder_case_differs": ["nlos/Trajectory_B/Case_1/A3.csv"],
+    }
+    assert res.counts["ranges"] == 4 * 199
+
+
 def test_real_dynamic_data() -> None:
     root = data_root(required=False)
     folder = None if root is None else root / "hanyang2025"

@@ -82,10 +82,10 @@ from .range_only import (
     DW1000_A_DB,
     Errors,
     check_errors,
-    count_skip,
     dw1000_fp_level_dbm,
     dw1000_rx_level_dbm,
     finish,
+    ignore_file,
     range_only_frame,
     read_delimited,
     read_each,
@@ -135,18 +135,21 @@ def _data_files(root: Path, counts: dict) -> list[Path]:
     found = []
     for p in sorted(root.rglob("*")):
         rel = p.relative_to(root)
-        if (
-            not p.is_file()
-            or p.suffix not in (".txt", ".csv")
-            or any(part.startswith(".") for part in rel.parts)
-        ):
-            continue
-        with p.open(encoding="utf-8-sig", errors="replace") as fh:
-            first = fh.readline()
-        if tuple(h.strip() for h in first.strip().split(",")) == COLUMNS:
-            found.append(p)
+        if not p.is_file():
+            continue  # folders: their files are listed one by one
+        name = rel.as_posix()
+        if any(part.startswith(".") for part in rel.parts):
+            ignore_file(counts, "hidden", name)  # .git and the like
+        elif p.suffix not in (".txt", ".csv"):
+            ignore_file(counts, "extension_case_differs" if p.suffix.lower() in (".txt", ".csv") else
+                        "not_txt_or_csv", name)
         else:
-            count_skip(counts, "not_a_data_file")
+            with p.open(encoding="utf-8-sig", errors="replace") as fh:
+                first = fh.readline()
+            if tuple(h.strip() for h in first.strip().split(",")) == COLUMNS:
+                found.append(p)
+            else:
+                ignore_file(counts, "not_a_data_file", name)
     return found
 
 
@@ -235,6 +238,8 @@ def _read_file(path: Path, root: Path, errors: str, fp_excess_tol_db: float, cou
         [path.relative_to(root).with_suffix("").as_posix()] * n,
         lines - 2,
         v["Dist"],
+        source=path,
+        lines=lines,
         los=pd.array([c[1] for c in label], dtype="boolean"),
         condition=np.array([c[0] for c in label], dtype=object),
         rx_power_dbm=v[rx_col].astype(np.float32),

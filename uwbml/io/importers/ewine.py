@@ -82,10 +82,10 @@ from .range_only import (
     DW1000_A_DB,
     Errors,
     check_errors,
-    count_skip,
     dw1000_fp_level_dbm,
     dw1000_rx_level_dbm,
     finish,
+    ignore_file,
     range_only_frame,
     read_delimited,
     read_each,
@@ -137,13 +137,15 @@ _PART_RE = re.compile(r"^uwb_dataset_part(\d+)\.csv$")
 
 
 def _part_files(folder: Path, counts: dict) -> list[Path]:
-    parts, other = [], 0
-    for p in folder.iterdir():
+    parts = []
+    for p in sorted(folder.iterdir()):
         if p.is_file() and _PART_RE.match(p.name):
             parts.append(p)
         elif p.is_file():
-            other += 1
-    count_skip(counts, "other_file", other)
+            why = "name_case_differs" if _PART_RE.match(p.name.lower()) else "other_file"
+            ignore_file(counts, why, p.name)
+        else:
+            ignore_file(counts, "folder", p.name)
     return sorted(parts, key=lambda p: int(_PART_RE.match(p.name).group(1)))
 
 
@@ -201,6 +203,8 @@ def _read_part(path: Path, errors: str, counts: dict) -> pd.DataFrame | None:
         [session] * n,
         lines - 2,
         v["RANGE"],
+        source=path,
+        lines=lines,
         los=los,
         condition=np.where(los, "los", "nlos").astype(object),
         rx_power_dbm=rx.astype(np.float32),

@@ -105,8 +105,8 @@ from ...paths import data_root
 from .range_only import (
     Errors,
     check_errors,
-    count_skip,
     finish,
+    ignore_file,
     range_only_frame,
     read_delimited,
     read_each,
@@ -274,6 +274,8 @@ def _read_features(path: Path, errors: str, counts: dict) -> pd.DataFrame | None
         session,
         lines - 2,
         v["estimated_range"] * lay.to_m,
+        source=path,
+        lines=lines,
         true_distance_m=v[lay.truth] * lay.to_m,
         los=los,
         condition=np.where(los, "los", "nlos").astype(object),
@@ -336,13 +338,15 @@ def read_ghent_idlab(
     files = []
     for p in sorted(folder.iterdir()):
         if not p.is_file():
-            continue
-        if p.name.startswith("features_") and p.suffix == ".csv":
+            ignore_file(counts, "folder", p.name)
+        elif p.name.startswith("features_") and p.suffix == ".csv":
             files.append(p)
         elif p.name.startswith("meta_") and p.suffix == ".csv":
-            count_skip(counts, "meta_file")
+            ignore_file(counts, "meta_file", p.name)
+        elif p.name.lower().startswith("features_") and p.suffix.lower() == ".csv":
+            ignore_file(counts, "name_case_differs", p.name)
         else:
-            count_skip(counts, "other_file")
+            ignore_file(counts, "other_file", p.name)
     if not files:
         raise ConfigError(
             f"{folder}: no features_*.csv files; pass the IDLab dataset folder as root"

@@ -75,7 +75,7 @@ from ...errors import ConfigError, DataValidationError
 from ...paths import data_root
 from ..schema import validated_table
 from .csv_map import _numeric
-from .result import ImportResult
+from .result import ImportResult, validated_at
 
 __all__ = [
     "read_hanyang2025_static",
@@ -442,6 +442,9 @@ def _read_dynamic_case(
         raise DataValidationError(f"{case}: no A<id>.csv range files")
     parts = [_read_numeric_csv(p, _RANGE_COLUMNS + _RANGE_VALUES) for p in files]
     r = {c: np.concatenate([p[c] for p in parts]) for c in _RANGE_COLUMNS + _RANGE_VALUES}
+    # where each range came from (file index, 1-based line), carried through the reordering
+    r["_file"] = np.concatenate([np.full(len(p["field.stamp"]), j) for j, p in enumerate(parts)])
+    r["_line"] = np.concatenate([np.arange(len(p["field.stamp"])) + 2 for p in parts])
     counts["ranges"] += len(r["field.stamp"])
     t = r["field.stamp"] / 1e9
     skipped = counts["skipped"]
@@ -483,7 +486,7 @@ def _read_dynamic_case(
             seen = set()
         seen.add(ids[i])
         epoch[i] = epoch[i - 1] + new
-    return pd.DataFrame(
+    frame = pd.DataFrame(
         {
             "dataset": DATASET,
             "session": f"dynamic/{rel}",
@@ -505,6 +508,26 @@ def _read_dynamic_case(
             "fp_power_dbm": power["field.rssi_fp"],
         }
     )
+    src, line = r["_file"], r["_line"]
+    return validated_at(frame, str(case), lambda i: f"{files[int(src[i])]}, line {int(line[i])}")
+
+
+def _dynamic_files(dyn: Path) -> dict[str, list[str]]:
+    """Files under ``Dynamic_measurements`` the reader does not use, by reason (issue 16)."""
+    ignored: dict[str, list[str]] = {}
+    for p in sorted(q for q in dyn.rglob("*") if q.is_file()):
+        parts = p.relative_to(dyn).parts
+        if len(parts) != 4 or parts[0] not in _CONDITIONS:
+            why = ("condition_folder_case_differs" if parts[0].upper() in _CONDITIONS and parts[0] not in _CONDITIONS
+                   else "not_under_LOS_or_NLOS/Trajectory_*/Case_*/")
+        elif not (parts[1].startswith("Trajectory_") and parts[2].startswith("Case_")):
+            why = "not_under_LOS_or_NLOS/Trajectory_*/Case_*/"
+        elif parts[3] == "trajectory.csv" or _ANCHOR_FILE_RE.match(parts[3]):
+            continue
+        else:
+            why = "not_trajectory.csv_or_A<id>.csv"
+        ignored.setdefault(why, []).append("/".join(parts))
+    return ignored
 
 
 def read_hanyang2025_dynamic(
@@ -534,6 +557,7 @@ def read_hanyang2025_dynamic(
     -------
     ImportResult
         ``frame``: one row per range joined to the trajectory; ``counts``:
+        ``files_ignored`` ({reason: files under ``Dynamic_measurements`` not read}),
         ``sessions``, ``ranges`` (read), ``rows`` (kept),
         ``power_not_finite`` (RSSI values of -inf stored as null), ``skipped``
         ({reason: ranges}) and ``frames`` ({session: fitted transform, see
@@ -557,6 +581,7 @@ def read_hanyang2025_dynamic(
             "hanyang2025 dataset folder (the one holding CARD.md) as root"
         )
     counts: dict = {
+        "files_ignored": _dynamic_files(dyn),
         "sessions": len(cases),
         "ranges": 0,
         "rows": 0,
@@ -570,7 +595,9 @@ def read_hanyang2025_dynamic(
         if progress:
             print(f"hanyang2025: {rel}", file=sys.stderr)
         frames.append(_read_dynamic_case(case, rel, max_gap_s, epoch_gap_s, counts))
-    frame = pd.concat(frames, ignore_index=True)
+    frame = pd.concat(frames, ignore_index=True)  # each case checked on its own (errors name file and line)
+    frame.attrs.clear()
     counts["rows"] = len(frame)
-    validated_table(frame, source=str(dyn))
+    if counts["files_ignored"] and progress:
+        print(f"hanyang2025: ignored files {counts['files_ignored']}", file=sys.stderr)
     return ImportResult(frame=frame, counts=counts)

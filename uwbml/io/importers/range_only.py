@@ -31,7 +31,7 @@ import pandas as pd
 
 from ...errors import ConfigError, DataValidationError
 from ..schema import UNKNOWN_ANCHOR_ID, validated_table
-from .result import ImportResult
+from .result import ImportResult, validated_at
 
 __all__ = [
     "DW1000_A_DB",
@@ -41,9 +41,11 @@ __all__ = [
     "count_skip",
     "dw1000_fp_level_dbm",
     "dw1000_rx_level_dbm",
+    "ignore_file",
     "range_only_frame",
     "read_delimited",
     "reject_rows",
+    "validate_file_rows",
 ]
 
 #: DW1000 UM 4.7.1/4.7.2 constant A (dB) by PRF in MHz; ../shared/reference/dw1000_diagnostics.yaml
@@ -53,6 +55,23 @@ DW1000_A_DB: Mapping[int, float] = {16: 113.77, 64: 121.74}
 DW1000_QUANT_BITS = 17
 
 Errors = Literal["raise", "skip"]
+
+
+def ignore_file(counts: dict, reason: str, name: str) -> None:
+    """Account for a file the importer does not read: ``counts["skipped"][reason]`` grows by
+    one and ``counts["files_ignored"][reason]`` lists its name (the import report shows both)."""
+    count_skip(counts, reason)
+    counts.setdefault("files_ignored", {}).setdefault(reason, []).append(name)
+
+
+def validate_file_rows(frame: pd.DataFrame, path: Path, lines: np.ndarray) -> pd.DataFrame:
+    """Check one file's rows against the contract; an error names the file and its line.
+
+    ``lines[i]`` is the 1-based line of row ``i`` in ``path``; the contract's
+    ``"PATH: column 'c', row i: ..."`` becomes ``"PATH, line L: column 'c': ..."``.
+    The frame is marked validated (:func:`finish` does not check it again).
+    """
+    return validated_at(frame, str(path), lambda i: f"{path}, line {int(lines[i])}")
 
 
 def count_skip(counts: dict, reason: str, n: int = 1) -> None:
@@ -116,9 +135,12 @@ def finish(frames: list, counts: dict, folder, n_files: int, what: str) -> Impor
     """Concatenate the files' frames, count the rows, validate against the contract."""
     if not frames:
         raise DataValidationError(f"{folder}: no measurement line in {n_files} {what}")
+    checked = all(f.attrs.get("validated_source") for f in frames)  # each file checked on its own lines
     frame = pd.concat(frames, ignore_index=True)
+    frame.attrs.clear()
     counts["rows"] = len(frame)
-    validated_table(frame, source=str(folder))
+    if not checked:
+        validated_table(frame, source=str(folder))
     return ImportResult(frame=frame, counts=counts)
 
 
@@ -356,6 +378,9 @@ def range_only_frame(
     session: Sequence[str] | np.ndarray,
     epoch: np.ndarray,
     measured_distance_m: np.ndarray,
+    *,
+    source: Path | None = None,
+    lines: np.ndarray | None = None,
     **columns,
 ) -> pd.DataFrame:
     """Data-contract rows of a range-only dataset.
@@ -375,6 +400,10 @@ def range_only_frame(
         Measurement index within the session.
     measured_distance_m : ndarray of float, shape (n,)
         Reported ranges, metres.
+    source, lines : Path and ndarray of int, optional
+        The file the rows come from and each row's 1-based line: the rows are then
+        checked against the contract here (:func:`validate_file_rows`), so an error
+        names the file and the line.
     **columns
         Optional contract columns, each of length ``n``.
 
@@ -402,4 +431,6 @@ def range_only_frame(
         if isinstance(values, list):  # arrays or dicts per row: keep one object per cell
             values = pd.Series(values, index=frame.index, dtype=object)
         frame[name] = values
+    if source is not None:
+        validate_file_rows(frame, Path(source), np.asarray(lines if lines is not None else epoch + 2))
     return frame
