@@ -103,6 +103,13 @@ def structure_candidates(ranked: pd.DataFrame | None) -> tuple[list[tuple[str, s
     return smooth, tab
 
 
+def _frozen(y) -> np.ndarray:
+    """A read-only float copy: scores made without predictions recompute them from it."""
+    out = np.array(y, dtype=float)
+    out.setflags(write=False)
+    return out
+
+
 def _zero_score(y: np.ndarray, folds) -> HypothesisScore:
     mse = np.array([float(np.mean(y[te] ** 2)) if te.size else np.nan for _, te in folds])
     scored = np.concatenate([te for _, te in folds])
@@ -129,11 +136,14 @@ def attribute(
         ``explained``.
     """
     hyps = list(hypotheses) if hypotheses is not None else enumerate_hypotheses(d, smooth=smooth, tabulated=tabulated)
-    scores = [cross_validate(h, d, y, folds, fit_rows=fit_rows) for h in hyps]
+    # scores keep no held-out predictions (one array of n floats per hypothesis); the few read
+    # later (the chosen, the parts of pairs) recompute theirs from this read-only residual
+    y = _frozen(y)
+    scores = [cross_validate(h, d, y, folds, fit_rows=fit_rows, keep_oos=False) for h in hyps]
     combos = candidate_pairs(scores) + complement_pairs(scores, hyps, d, y, folds, fit_rows=fit_rows)
     # one entry per unordered pair: (A, B) and (B, A) backfit to the same fit
     combos = list({frozenset(p.key for p in c.parts): c for c in reversed(combos)}.values())[::-1]
-    pairs = [cross_validate(c, d, y, folds, fit_rows=fit_rows) for c in combos]
+    pairs = [cross_validate(c, d, y, folds, fit_rows=fit_rows, keep_oos=False) for c in combos]
     sel = select(scores + pairs)
     chosen = sel["chosen"]
     if isinstance(chosen.hypothesis, Combination):
@@ -184,10 +194,11 @@ def complement_pairs(scores: Sequence[HypothesisScore], hyps: Sequence[Hypothesi
             seen.add(key)
     out = []
     for a in simple[:COMPLEMENT_PARTS]:  # simple parts of the composite, or other singles
-        rest = y - a.oos
+        rest = _frozen(y - a.oos)
         others = [h for h in hyps if h != a.hypothesis and not contains(a.hypothesis, h)
                   and not contains(h, a.hypothesis)]
-        comp = sorted((cross_validate(h, d, rest, folds, fit_rows=fit_rows) for h in others), key=lambda s: s.score_m)
+        comp = sorted((cross_validate(h, d, rest, folds, fit_rows=fit_rows, keep_oos=False) for h in others),
+                      key=lambda s: s.score_m)
         out += [Combination((a.hypothesis, c.hypothesis)) for c in comp[:COMPLEMENTS]]
     return out
 

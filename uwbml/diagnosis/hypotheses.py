@@ -31,6 +31,7 @@ one-standard-error rule and names the rivals it cannot tell apart
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -118,6 +119,10 @@ _GENERIC_PULSE = (6.4896e9, gaussian_pulse_sigma_s(499.2e6, 3.0))
 # ---- the prepared data --------------------------------------------------------------------
 
 
+#: bytes of covariate-only bases a :class:`Design` keeps (least recently used evicted first)
+BASIS_CACHE_BYTES = 256 * 2**20
+
+
 class Design:
     """Covariate arrays and scope codes of the rows a diagnosis fits (built once per loop).
 
@@ -135,17 +140,31 @@ class Design:
         self._num: dict[str, np.ndarray] = {}
         self._codes: dict[str, tuple[np.ndarray, list[str]]] = {}
         self._shifts: dict[float, np.ndarray] = {}
-        self._cache: dict[tuple, np.ndarray] = {}
+        self._cache: OrderedDict[tuple, np.ndarray] = OrderedDict()
+        self._cache_bytes = 0
         tx, ty = self.num("tag_x_m"), self.num("tag_y_m")
         ok = np.isfinite(tx) & np.isfinite(ty)
         #: whether the tag positions vary enough in both axes for the spatial and region mechanisms
         self.positions = bool(ok.sum() >= 100 and np.ptp(tx[ok]) > 0 and np.ptp(ty[ok]) > 0) if ok.any() else False
 
     def cached(self, key, compute):
-        """``compute()`` once per ``key`` (the covariate-only bases of the hypotheses)."""
-        if key not in self._cache:
-            self._cache[key] = np.asarray(compute(), np.float64)
-        return self._cache[key]
+        """``compute()`` once per ``key`` (the covariate-only bases of the hypotheses).
+
+        The cache keeps the most recently used bases up to :data:`BASIS_CACHE_BYTES`
+        (least recently used first out), so memory stays bounded on large data (issue 16:
+        a basis per hypothesis at 1e6 rows is tens of MB); an evicted basis is recomputed,
+        identically, when asked again.
+        """
+        if key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key]
+        value = np.asarray(compute(), np.float64)
+        self._cache[key] = value
+        self._cache_bytes += value.nbytes
+        while self._cache_bytes > BASIS_CACHE_BYTES and len(self._cache) > 1:
+            _, old = self._cache.popitem(last=False)
+            self._cache_bytes -= old.nbytes
+        return value
 
     def has(self, name: str) -> bool:
         return name in self.frame.columns and self.frame[name].notna().any()
@@ -990,14 +1009,27 @@ class HypothesisScore:
     every fold's test set stay 0), ``fold_mse`` the held-out MSE per fold (m^2),
     ``cv_rmse_m`` the RMSE of ``residual - oos`` over the scored rows, ``n_fit`` the
     rows a fit used (for the parsimony term).
+
+    A score made with ``cross_validate(..., keep_oos=False)`` holds no predictions
+    (a diagnosis scores hundreds of hypotheses, one array of ``n`` floats each: 8 MB per
+    hypothesis at 1e6 rows); ``oos`` recomputes them, identically, the first time it is read.
     """
 
     hypothesis: Hypothesis
     cv_rmse_m: float
     fold_mse: np.ndarray
     n_params: int
-    oos: np.ndarray = field(repr=False)
+    _oos: np.ndarray | None = field(repr=False)
     n_fit: int = 1
+    recompute: Any = field(default=None, repr=False, compare=False)
+
+    @property
+    def oos(self) -> np.ndarray:
+        """Held-out predictions (m), recomputed once if the score was made without them."""
+        if self._oos is None:
+            self._oos = self.recompute()
+            self.recompute = None
+        return self._oos
 
     @property
     def charge(self) -> float:
@@ -1015,10 +1047,14 @@ class HypothesisScore:
 
 
 def cross_validate(h: Hypothesis | Combination, d: Design, y: np.ndarray, folds: Sequence[tuple[np.ndarray, np.ndarray]],
-                   *, fit_rows: np.ndarray | None = None, passes: int | None = None) -> HypothesisScore:
+                   *, fit_rows: np.ndarray | None = None, passes: int | None = None,
+                   keep_oos: bool = True) -> HypothesisScore:
     """Held-out predictions of ``h``: fitted on each fold's training rows (within ``fit_rows``
     when given, e.g. a subsample), predicting the fold's test rows.  A :class:`Combination`'s
-    parts are backfitted jointly per fold (``passes`` sweeps, default :data:`BACKFIT_PASSES`)."""
+    parts are backfitted jointly per fold (``passes`` sweeps, default :data:`BACKFIT_PASSES`).
+    ``keep_oos=False`` drops the predictions from the score (bounded memory); reading
+    ``score.oos`` then recomputes them from ``y``, which the caller must leave unchanged
+    (:func:`uwbml.diagnosis.attribution.attribute` passes a read-only copy)."""
     pred = np.zeros(d.n)
     mse = np.zeros(len(folds))
     mask = None
@@ -1038,7 +1074,12 @@ def cross_validate(h: Hypothesis | Combination, d: Design, y: np.ndarray, folds:
     rmse = float(np.sqrt(np.mean((y[scored] - pred[scored]) ** 2)))
     n_fit = int(scored.sum() if mask is None else mask[scored].sum()) * (len(folds) - 1) // max(len(folds), 1)
     k = sum(n_params(p, None, d) for p in _parts(h))
-    return HypothesisScore(h, rmse, mse, k, pred, max(n_fit, 1))
+    if keep_oos:
+        return HypothesisScore(h, rmse, mse, k, pred, max(n_fit, 1))
+    def again() -> np.ndarray:
+        return cross_validate(h, d, y, folds, fit_rows=fit_rows, passes=passes).oos
+
+    return HypothesisScore(h, rmse, mse, k, None, max(n_fit, 1), recompute=again)
 
 
 def backfit(hyps: Sequence[Hypothesis], d: Design, y: np.ndarray, rows: np.ndarray, passes: int = 3,
