@@ -243,3 +243,27 @@ def test_a_scale_of_the_simulated_error_runs_in_the_simulator():
     np.testing.assert_allclose(tab["truth_scoped_bias_m"], -0.5 * tab["truth_toa_error_m"], atol=1e-12)
     np.testing.assert_allclose(tab["measured_distance_m"] - tab["true_distance_m"], 0.5 * tab["truth_toa_error_m"],
                                atol=1e-9)
+
+
+def test_scores_without_predictions_recompute_them_bit_exact_and_the_basis_cache_is_bounded(monkeypatch):
+    import uwbml.diagnosis.hypotheses as H
+
+    df = walk(6)
+    d = design(df)
+    folds = folds_of(df)
+    y = df.anchor_id.map({"A0": 0.1, "A1": -0.1, "A2": 0.05, "A3": 0.0}).to_numpy() + 0.01 * np.sin(np.arange(len(df)))
+    lv = next(h for h in enumerate_hypotheses(d) if h.key == "level(rx_power_dbm)@global")
+    for h in (lv, Combination((Hypothesis("offset", "anchor_id"), lv))):
+        kept = cross_validate(h, d, y, folds)
+        lazy = cross_validate(h, d, y, folds, keep_oos=False)
+        assert lazy._oos is None and lazy.cv_rmse_m == kept.cv_rmse_m
+        np.testing.assert_array_equal(lazy.oos, kept.oos)  # recomputed: the same bits
+        assert lazy.recompute is None  # once
+    # the cache evicts least recently used bases beyond its budget and recomputes them identically
+    monkeypatch.setattr(H, "BASIS_CACHE_BYTES", 1)
+    d2 = design(df)
+    hyps = [h for h in enumerate_hypotheses(d2) if h.mechanism != "step"][:6]
+    first = [h.basis(d2).copy() for h in hyps]
+    assert len(d2._cache) == 1 and d2._cache_bytes == next(iter(d2._cache.values())).nbytes
+    for h, b in zip(hyps, first, strict=True):
+        np.testing.assert_array_equal(h.basis(d2), b)
