@@ -120,7 +120,7 @@ _GENERIC_PULSE = (6.4896e9, gaussian_pulse_sigma_s(499.2e6, 3.0))
 
 
 #: bytes of covariate-only bases a :class:`Design` keeps (least recently used evicted first)
-BASIS_CACHE_BYTES = 256 * 2**20
+BASIS_CACHE_BYTES = 128 * 2**20
 
 
 class Design:
@@ -135,7 +135,10 @@ class Design:
     """
 
     def __init__(self, covariates: pd.DataFrame):
-        self.frame = covariates.reset_index(drop=True)
+        idx = covariates.index
+        plain = isinstance(idx, pd.RangeIndex) and idx.start == 0 and idx.step == 1
+        # read only: the caller's covariates frame is used as is when indexed 0..n-1 (no copy)
+        self.frame = covariates if plain else covariates.reset_index(drop=True)
         self.n = len(self.frame)
         self._num: dict[str, np.ndarray] = {}
         self._codes: dict[str, tuple[np.ndarray, list[str]]] = {}
@@ -304,20 +307,26 @@ class Hypothesis:
 
         A step's basis depends on its change times (``change``, one per selected row) and is
         computed each time; every other basis depends on the covariates only and is computed
-        once per design (:meth:`Design.cached`).
+        once per design (:meth:`Design.cached`), unless the whole basis would take more than a
+        quarter of :data:`BASIS_CACHE_BYTES`: then the rows asked for are computed each time
+        (a basis is row by row, so the values are the same; memory stays bounded at 1e6 rows).
         """
         if self.mechanism == "step":
             x = d.num(self.covariate)
             x = x if rows is None else x[rows]
             return mechanism_basis("step", x, change=change, n=len(x))
 
-        def compute():
-            x = None if self.mechanism == "offset" else d.num(self.covariate)
-            y = d.num("tag_y_m") if self.mechanism == "spatial" else None
+        def compute(sel=slice(None)):
+            x = None if self.mechanism == "offset" else d.num(self.covariate)[sel]
+            y = d.num("tag_y_m")[sel] if self.mechanism == "spatial" else None
+            n = d.n if isinstance(sel, slice) else len(sel)
             return mechanism_basis(self.mechanism, x, y=y, knots=self.get("knots", ()),
-                                   knots_y=self.get("knots_y", ()), t_ref_s=self.get("t_ref_s", 0.0), n=d.n)
+                                   knots_y=self.get("knots_y", ()), t_ref_s=self.get("t_ref_s", 0.0), n=n)
 
-        B = d.cached(("basis", self.mechanism, self.covariate, self.settings), compute)
+        key = ("basis", self.mechanism, self.covariate, self.settings)
+        if rows is not None and key not in d._cache and 8 * d.n * self.n_basis() > BASIS_CACHE_BYTES // 4:
+            return np.asarray(compute(np.asarray(rows)), np.float64)
+        B = d.cached(key, compute)
         return B if rows is None else B[rows]
 
     def codes(self, d: Design) -> tuple[np.ndarray, list[str]]:
@@ -910,9 +919,9 @@ def fit_hypothesis(h: Hypothesis, d: Design, y: np.ndarray, idx: np.ndarray,
         out["default_change"] = c0 if np.isfinite(c0) else None
         out["change"] = {lab: float(per[i]) for i, lab in enumerate(labels) if np.isfinite(per[i])}
     else:
-        B = h.basis(d)
-        beta0, betas, counts = grouped_fit(B, y, codes, L, idx, penalty=_penalty(h) if h.mechanism in (
-            "smooth", "level", "spatial") else None)
+        B = h.basis(d, rows=idx)  # the fit rows only (pre-sliced: the same values grouped_fit takes)
+        beta0, betas, counts = grouped_fit(B, y[idx], codes[idx], L, np.arange(idx.size), penalty=_penalty(h) if
+                                           h.mechanism in ("smooth", "level", "spatial") else None)
     out["default"] = [float(v) for v in beta0]
     out["levels"] = {lab: [float(v) for v in betas[i]] for i, lab in enumerate(labels) if counts[i] > 0} if L > 1 else {}
     out["counts"] = {lab: int(counts[i]) for i, lab in enumerate(labels)} if L > 1 else {}
@@ -1242,7 +1251,7 @@ def _design_matrix(h: Hypothesis, params: Mapping[str, Any], d: Design, rows: np
         dc = params.get("default_change")
         ch = np.array([params["change"].get(lab, np.nan if dc is None else dc) for lab in labels], float)
         change = ch[codes]
-    B = h.basis(d, change=change)[rows]
+    B = h.basis(d, change=None if change is None else change[rows], rows=rows)
     c = codes[rows]
     L = len(labels)
     X = np.zeros((len(rows), L, B.shape[1]))

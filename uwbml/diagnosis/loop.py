@@ -280,7 +280,16 @@ def _with_session_time(df: pd.DataFrame) -> pd.DataFrame:
     if "time_s" not in df.columns or "session" not in df.columns or df["session"].nunique() < 2:
         return df
     t = pd.to_numeric(df["time_s"], errors="coerce")
-    return df.assign(time_in_session_s=t - t.groupby(df["session"].astype(str)).transform("min"))
+    return _with(df, time_in_session_s=t - t.groupby(df["session"].astype(str)).transform("min"))
+
+
+def _with(df: pd.DataFrame, **columns) -> pd.DataFrame:
+    """``df.assign(**columns)`` without copying ``df``'s data: a shallow copy gets the new
+    columns (the caller's frame is unchanged; the columns it shares are never written)."""
+    out = df.copy(deep=False)
+    for name, values in columns.items():
+        out[name] = values
+    return out
 
 
 #: a revision may make the joint CV RMSE worse by at most this share, and only for fewer parameters
@@ -372,10 +381,10 @@ def diagnose(
             f"no row has both a measurement and ground truth ({len(df)} rows, "
             f"excluded: {excluded['reasons']}); fill true_distance_m or anchor/tag positions"
         )
-    work = _with_session_time(df.loc[ok])
+    work = _with_session_time(df if ok.all() else df.loc[ok])
     y_geom = y_all[ok]
     n = len(work)
-    cands, _ = candidate_covariates(work.assign(range_error_m=y_geom))
+    cands, _ = candidate_covariates(_with(work, range_error_m=y_geom))
     if cands.shape[1] == 0:
         raise ValueError(
             f"every covariate is constant over the {n} rows with ground truth: nothing can "
@@ -387,7 +396,7 @@ def diagnose(
         raise ValueError(f"diagnose cannot hold anything out: {exc}") from None
     # the structure search and every fit use the same groups
     gcol = "_uwbml_cv_group"
-    work = work.assign(**{gcol: codes})
+    work = _with(work, **{gcol: codes})
     folds = list(GroupKFold(n_splits=min(n_splits, np.unique(codes).size)).split(y_geom, groups=codes))
     fit_rows = np.arange(n) if n <= max_rows else np.sort(gen.choice(n, size=max_rows, replace=False))
 
@@ -412,7 +421,7 @@ def diagnose(
     stop = f"max_steps={max_steps} reached"
 
     def rank(r):
-        return rank_structure(work.assign(range_error_m=r), groups=gcol, rng=gen, n_permutations=n_permutations,
+        return rank_structure(_with(work, range_error_m=r), groups=gcol, rng=gen, n_permutations=n_permutations,
                               n_splits=n_splits, max_rows=max_rows)
 
     def resimulated_oos(hs) -> np.ndarray:

@@ -66,10 +66,35 @@ _COLUMNS = ["covariate", "kind", "r2_oos", "null_mean", "null_p95", "p_value", "
 
 
 def _expand_diag(diag: pd.Series) -> pd.DataFrame:
-    """``diag`` map column (dicts or lists of (key, value) pairs) as ``diag.<KEY>`` columns."""
-    records = [dict(d) if isinstance(d, (dict, list, tuple)) else {} for d in diag.tolist()]
-    out = pd.DataFrame.from_records(records, index=diag.index)
-    return out.apply(pd.to_numeric, errors="coerce").add_prefix("diag.")
+    """``diag`` map column (dicts or lists of (key, value) pairs) as ``diag.<KEY>`` columns.
+
+    Columns in the order the keys first appear (row by row); a key a row lacks is NaN.
+    Vectorised through an Arrow map array (no dict per row: bounded memory at 1e6 rows);
+    values Arrow cannot read as numbers take the per-row path (``pd.to_numeric``, coerced).
+    """
+    import pyarrow as pa
+
+    cells = [d if isinstance(d, (dict, list, tuple)) else None for d in diag.tolist()]
+    try:
+        arr = pa.array(cells, type=pa.map_(pa.string(), pa.float64()))
+    except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, ValueError):
+        records = [dict(d) if d is not None else {} for d in cells]
+        out = pd.DataFrame.from_records(records, index=diag.index)
+        return out.apply(pd.to_numeric, errors="coerce").add_prefix("diag.")
+    offsets = arr.offsets.to_numpy()
+    keys = np.asarray(arr.keys.to_numpy(zero_copy_only=False), dtype=object)
+    vals = arr.items.to_numpy(zero_copy_only=False).astype(np.float64)
+    row = np.repeat(np.arange(len(cells)), np.diff(offsets))
+    if keys.size == 0:
+        return pd.DataFrame(index=diag.index)
+    uniq, first, inv = np.unique(keys, return_index=True, return_inverse=True)
+    cols = {}
+    for j in np.argsort(first, kind="stable"):  # first appearance order, as from_records
+        col = np.full(len(cells), np.nan)
+        m = inv == j
+        col[row[m]] = vals[m]
+        cols[f"diag.{uniq[j]}"] = col
+    return pd.DataFrame(cols, index=diag.index)
 
 
 def _is_scalar_column(s: pd.Series) -> bool:
