@@ -120,7 +120,7 @@ _GENERIC_PULSE = (6.4896e9, gaussian_pulse_sigma_s(499.2e6, 3.0))
 
 
 #: bytes of covariate-only bases a :class:`Design` keeps (least recently used evicted first)
-BASIS_CACHE_BYTES = 128 * 2**20
+BASIS_CACHE_BYTES = 64 * 2**20
 
 
 class Design:
