@@ -304,26 +304,25 @@ def _cmd_data(args) -> int:
     return 0
 
 
-def _seed(text: str) -> int:
-    """A ``--seed``: a non-negative integer (numpy's SeedSequence takes no negative entropy)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"a seed must be >= 0, got {value}")
-    return value
+def _int_at_least(minimum: int, expected: str, rule: str):
+    """An argparse type: an integer >= ``minimum``, else a usage error (exit 2) saying ``rule``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{rule} >= {minimum}, got {value}")
+        return value
+
+    return parse
 
 
-def _count(text: str) -> int:
-    """A row count: a positive integer."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
+#: ``--seed``: numpy's SeedSequence takes no negative entropy
+_seed = _int_at_least(0, "a non-negative integer", "a seed must be")
+#: a row count
+_count = _int_at_least(1, "a positive integer", "must be")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -127,7 +127,7 @@ def _numeric(df: pd.DataFrame, name: str) -> np.ndarray | None:
 
 
 def _ratio_finding(num: np.ndarray, den: np.ndarray, num_name: str, den_name: str,
-                   what: str) -> Finding | None:
+                   what: str, check: str = "distance_ratio") -> Finding | None:
     ok = np.isfinite(num) & np.isfinite(den) & (den >= MIN_TRUE_M) & (num > 0)
     if not ok.any():
         return None
@@ -153,7 +153,7 @@ def _ratio_finding(num: np.ndarray, den: np.ndarray, num_name: str, den_name: st
         guess += (f", or a constant offset of {offset:.4g} m (raw ranges before antenna-delay calibration? "
                   "`uwbml calibrate antenna-delay` reads them as they are)")
     return Finding(
-        "distance_ratio", num_name if ratio > 1 else den_name,
+        check, num_name if ratio > 1 else den_name,
         f"{num_name} is {ratio:.4g}x {what} (median over {int(ok.sum())} rows with {den_name} >= "
         f"{MIN_TRUE_M:g} m; UWB range errors keep it within {lo:.2g}..{hi:g}): {guess}; every *_m column is metres",
     )
@@ -336,8 +336,8 @@ def plausibility_findings(data: pd.DataFrame | pa.Table, *, skip: tuple[str, ...
         out += _geometry_findings(df, r)
     if true is not None and geo is not None and "position_ratio" not in skip:
         f = _ratio_finding(true, geo, "true_distance_m", "the anchor-tag distance",
-                           "the distance between the anchor and tag positions")
-        out += [Finding("position_ratio", f.column, f.message)] if f else []
+                           "the distance between the anchor and tag positions", check="position_ratio")
+        out += [f] if f else []
     if "power" not in skip:
         out += _power_findings(df)
     return [f for f in out if f.check not in skip]
