@@ -111,6 +111,7 @@ from gymnasium import spaces
 from ..channel.pathloss import free_space_path_loss_db, multipath_to_direct_ratio_db
 from ..devices import DeviceProfile, get_device
 from ..localization import DEGENERATE_RTOL, localize
+from ..localization.solve import P4, solve_ranges_one
 from ..localization.subsets import anchor_subsets
 from ..models.ood import OutOfDistributionWarning
 from ..models.predictor import Predictor
@@ -163,11 +164,7 @@ _POWER_NOISE_DB = 1.0
 _GAP_MID_DB, _GAP_SCALE_DB = 6.0, 1.5
 _RES_MID_M, _RES_SCALE_M = 0.3, 0.1
 
-_DIM = 3
-_C_REG = 0.1  # localize's default (P4: c = 0.1)
-_TOL_M = 1e-3
-_MAX_ITER = 10
-_HAS_FIX = ("ok", "not_converged")
+_DIM = 3  # the environment localises in 3-D (P4 settings: uwbml.localization.solve.P4)
 _MAX_ORACLE_ANCHORS = 12
 
 
@@ -208,42 +205,12 @@ def nlos_proxy(rx_power_dbm, fp_power_dbm, residual_m=None) -> np.ndarray:
 
 
 def _fix_single(anchors: np.ndarray, ranges: np.ndarray, used: np.ndarray, x_r: np.ndarray, n_nan: int):
-    """One epoch of :func:`uwbml.localization.gauss_newton` (same algorithm and defaults).
-
-    ``localize`` is built for batches; for the single row of ``step`` its fixed
-    overhead dominates, so the same steps are done here on the used anchors
-    only: :func:`uwbml.localization.linear_ls` start, regularised Gauss-Newton
-    (P4 eqs. (4)-(5), ``c = 0.1``, 1 mm, 10 iterations), the same status rules.
-    ``evaluate_subsets`` uses ``localize`` itself and the tests check both agree.
-    """
-    a = anchors[used]
-    d = ranges[used]
-    n = len(a)
+    """One epoch of :func:`uwbml.localization.gauss_newton`: the mask's status, then
+    :func:`uwbml.localization.solve.solve_ranges_one` (P4 defaults) on the used anchors."""
+    n = int(used.sum())
     if n < _DIM + 1:
         return None, ("nan_range" if n + n_nan >= _DIM + 1 else "too_few_anchors")
-    cen = a.mean(axis=0)
-    ac = a - cen
-    scatter = ac.T @ ac
-    scale = (np.trace(scatter) / _DIM) ** _DIM
-    if scale <= 0 or np.linalg.det(scatter) / scale <= DEGENERATE_RTOL:
-        return None, "degenerate"
-    beta = np.einsum("ij,ij->i", ac, ac) - d * d
-    x = np.linalg.solve(scatter, 0.5 * ((beta - beta.mean()) @ ac)) + cen
-    if not np.all(np.isfinite(x)):
-        x = x_r.copy()
-    c2 = _C_REG**2
-    eye = c2 * np.eye(_DIM)
-    for _ in range(_MAX_ITER):
-        diff = x - a
-        dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-        u = diff / np.where(dist > 0, dist, 1.0)[:, None]
-        step = np.linalg.solve(u.T @ u + eye, u.T @ (d - dist) - c2 * (x - x_r))
-        if not np.all(np.isfinite(step)):
-            return None, "degenerate"
-        x = x + step
-        if step @ step < _TOL_M**2:
-            return x, "ok"
-    return x, "not_converged"
+    return solve_ranges_one(anchors[used], ranges[used], x_r, settings=P4, degenerate_rtol=DEGENERATE_RTOL)
 
 
 class AnchorSelectionEnv(gym.Env):
@@ -771,12 +738,12 @@ class AnchorSelectionEnv(gym.Env):
             self._plan.anchor_positions_m,
             np.broadcast_to(ranges, s.shape),
             s,
-            c=_C_REG,
-            tol_m=_TOL_M,
-            max_iter=_MAX_ITER,
+            c=P4.c,
+            tol_m=P4.tol_m,
+            max_iter=P4.max_iter,
             reg_point=self._x_r,
         )
-        has = np.isin(sol.status, _HAS_FIX)
+        has = np.isin(sol.status, P4.has_fix)
         est = np.where(has[:, None], sol.position, self._last_fix)
         err = np.linalg.norm(est - self._true[self._t], axis=1)
         return err, s.sum(axis=1) * self.energy_per_anchor_mj

@@ -25,13 +25,13 @@ reproduces the qualitative result of P6 Table 6.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ..localization.smallmat import sym_solve
+from ..localization.solve import P6_LM, TdoaResiduals, solve
 from ..rng import RNGLike, as_generator
 
 __all__ = [
@@ -345,6 +345,7 @@ def tdoa_gauss_newton(
     tdoa_m : ndarray (B, M)
         Measured distance differences ``d_Tj - d_Ti``, metres.
     valid : ndarray of bool (B, M)
+        Equations to use; a non-finite ``tdoa_m`` is never used (as if not valid).
     x0 : ndarray (B, 3) or (3,)
         Start point.
     n_iter : int
@@ -365,40 +366,17 @@ def tdoa_gauss_newton(
         ``d_m - (||x - a_j|| - ||x - a_i||)`` at the solution, NaN where not valid.
     """
     anchors_m = np.asarray(anchors_m, dtype=float)
+    tdoa_m = np.asarray(tdoa_m, dtype=float)
+    valid = np.asarray(valid, dtype=bool) & np.isfinite(tdoa_m)  # a NaN measurement is no equation
     ii = np.where(valid, initiators, 0)
     jj = np.where(valid, responders, 0)
-    w = valid.astype(float)
-    d = np.where(valid, tdoa_m, 0.0)
-    n_rows = d.shape[0]
+    n_rows = tdoa_m.shape[0]
     x = np.broadcast_to(np.asarray(x0, dtype=float), (n_rows, 3)).copy()
-    ai, aj = anchors_m[ii], anchors_m[jj]  # (B, M, 3)
-
-    def model(xx):
-        vi, vj = xx[:, None, :] - ai, xx[:, None, :] - aj
-        ri = np.maximum(np.linalg.norm(vi, axis=-1), 1e-9)
-        rj = np.maximum(np.linalg.norm(vj, axis=-1), 1e-9)
-        res = (d - (rj - ri)) * w
-        jac = (vj / rj[..., None] - vi / ri[..., None]) * w[..., None]
-        return res, jac
-
-    mu = np.full(n_rows, damping)
-    res, jac = model(x)
-    cost = np.einsum("bm,bm->b", res, res)
-    eye = np.eye(3)
-    for _ in range(n_iter):
-        h = np.einsum("bmi,bmj->bij", jac, jac)
-        g = np.einsum("bmi,bm->bi", jac, res)
-        h = h + mu[:, None, None] * (np.trace(h, axis1=1, axis2=2)[:, None, None] / 3 + 1e-9) * eye
-        step, solved = sym_solve(h, g)
-        cand = x + np.where(solved[:, None], step, 0.0)
-        res_c, jac_c = model(cand)
-        cost_c = np.einsum("bm,bm->b", res_c, res_c)
-        better = solved & (cost_c <= cost)
-        x = np.where(better[:, None], cand, x)
-        res = np.where(better[:, None], res_c, res)
-        jac = np.where(better[:, None, None], jac_c, jac)
-        cost = np.where(better, cost_c, cost)
-        mu = np.where(better, mu * 0.3, mu * 10.0)
+    model = TdoaResiduals(anchors_m, ii, jj, tdoa_m, valid.astype(float))
+    lm = replace(P6_LM, mu0=float(damping))
+    it = solve(model, x, damping=lm, max_iter=n_iter, fixed_iter=True)
+    x = it.x
+    res = model.evaluate(x, np.arange(n_rows))[0]
     n_eq = valid.sum(axis=1)
     used = np.zeros((n_rows, anchors_m.shape[0]), dtype=bool)
     r_idx = np.broadcast_to(np.arange(n_rows)[:, None], ii.shape)

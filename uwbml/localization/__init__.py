@@ -4,6 +4,9 @@
   of P4 eqs. (4)-(5), batched over epochs / anchor masks, per-row status.
 * :mod:`.subsets` -- all anchor subsets, P4 eqs. (6)-(8), residual weighting.
 * :mod:`.bounds` -- Cramer-Rao position error bound from geometry and range noise.
+* :mod:`.solve` -- the one batched Gauss-Newton / Levenberg-Marquardt core every position
+  solver of the package runs on (ranges, ranges with a height offset or a bias model's
+  correction, TDOA pairs; P4, P6 and De Preter presets) and its one-epoch fast path.
 """
 
 from __future__ import annotations
@@ -18,6 +21,18 @@ from .multilateration import (
     localize,
     select_dims,
 )
+from .solve import (
+    DEPRETER_LM,
+    P4,
+    P6_LM,
+    Damping,
+    Iterates,
+    P4Settings,
+    RangeResiduals,
+    TdoaResiduals,
+    solve,
+    solve_ranges_one,
+)
 from .subsets import (
     MAX_SUBSET_ANCHORS,
     SubsetAnalysis,
@@ -28,6 +43,16 @@ from .subsets import (
 
 __all__ = [
     "DEGENERATE_RTOL",
+    "DEPRETER_LM",
+    "P4",
+    "P6_LM",
+    "Damping",
+    "Iterates",
+    "P4Settings",
+    "RangeResiduals",
+    "TdoaResiduals",
+    "solve",
+    "solve_ranges_one",
     "MAX_SUBSET_ANCHORS",
     "STATUS",
     "Solution",

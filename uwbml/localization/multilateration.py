@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .smallmat import normalised_det, sym_solve
+from .solve import P4, RangeResiduals, solve
 
 __all__ = [
     "DEGENERATE_RTOL",
@@ -306,9 +307,9 @@ def gauss_newton(
     x0=None,
     *,
     reg_point=None,
-    c: float = 0.1,
-    tol_m: float = 1e-3,
-    max_iter: int = 10,
+    c: float = P4.c,
+    tol_m: float = P4.tol_m,
+    max_iter: int = P4.max_iter,
     range_std_m=None,
     allow_underdetermined: bool = False,
     degenerate_rtol: float = DEGENERATE_RTOL,
@@ -409,41 +410,15 @@ def gauss_newton(
     bad_start = ~np.all(np.isfinite(x), axis=1)
     x[bad_start] = x_r[bad_start]
 
-    a_all = anchors if anchors.ndim == 3 else anchors[None]
-    d_all = np.where(used, ranges, 0.0)
-    eye = np.eye(dim)
-    c2 = float(c) ** 2
-    iterations = np.zeros(n_rows, dtype=int)
-    active = status == "ok"
-    for _ in range(int(max_iter)):
-        idx = np.flatnonzero(active)
-        if idx.size == 0:
-            break
-        a = a_all[idx] if a_all.shape[0] > 1 else a_all
-        diff = x[idx, None, :] - a  # (b, N, D) anchor -> tag
-        dist = np.sqrt(np.einsum("bnd,bnd->bn", diff, diff))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            u = np.where(dist[..., None] > 0, diff / dist[..., None], 0.0)
-        w = weights[idx]
-        wu = w[..., None] * u
-        hess = np.matmul(wu.transpose(0, 2, 1), u) + c2 * eye  # J^T W J + c^2 I
-        grad = np.einsum("bnd,bn->bd", wu, d_all[idx] - dist) - c2 * (x[idx] - x_r[idx])
-        step, solvable = sym_solve(hess, grad)
-        solvable &= np.all(np.isfinite(step), axis=1)
-        singular = idx[~solvable]
-        status[singular] = "degenerate"
-        active[singular] = False
-        moved = idx[solvable]
-        step = step[solvable]
-        x[moved] += step
-        iterations[moved] += 1
-        done = moved[np.einsum("bd,bd->b", step, step) < tol_m**2]
-        active[done] = False
-    status[active] = "not_converged"
+    model = RangeResiduals(anchors, ranges, weights)
+    it = solve(model, x, active=status == "ok", prior_point=x_r, c=c, tol_m=tol_m, max_iter=max_iter)
+    x, iterations = it.x, it.iterations
+    status[it.singular] = "degenerate"
+    status[(status == "ok") & ~it.converged] = "not_converged"
 
-    has_pos = (status == "ok") | (status == "not_converged")
+    has_pos = np.isin(status, P4.has_fix)
     x[~has_pos] = np.nan
-    dist = np.linalg.norm(a_all - x[:, None, :], axis=-1)
+    dist = np.linalg.norm(model.anchors - x[:, None, :], axis=-1)
     residuals = np.where(used & has_pos[:, None], ranges - dist, np.nan)  # P4 eq. (6)
     return Solution(
         position=x,

@@ -26,12 +26,13 @@ vectorised over epochs: :func:`locate_lm`.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
 
 from ...errors import CalibrationError, CalibrationWarning, DataValidationError, SchemaError
+from ...localization.solve import DEPRETER_LM, RangeResiduals, solve
 from ._common import SCHEMA_VERSION, check_dict
 
 __all__ = [
@@ -297,7 +298,10 @@ def locate_lm(
     -------
     positions : ndarray of shape (n_epochs, dim)
     converged : ndarray of bool, shape (n_epochs,)
-        NaN positions where fewer than ``dim`` ranges are present.
+        The step fell below ``tol_m`` (or the damping ran out) with at least ``dim + 1``
+        ranges.  With exactly ``dim`` ranges the position is kept (a start for a joint
+        fit) but never flagged converged: it may be the mirror solution.  Positions are
+        NaN where fewer than ``dim`` ranges are present.
 
     Examples
     --------
@@ -315,50 +319,19 @@ def locate_lm(
     if A.shape[:2] != (n_e, n_a):
         raise ValueError(f"anchors_m shape {A.shape} does not match ranges_m shape {R.shape}")
     dim = A.shape[2]
-    dz2 = np.zeros((n_e, n_a)) if dz_m is None else np.broadcast_to(
-        np.asarray(dz_m, dtype=float) ** 2, (n_e, n_a)
-    )
     w = np.isfinite(R).astype(float)
-    Rf = np.where(w > 0, R, 0.0)
     if x0_m is None:
         x = (A * w[..., None]).sum(1) / np.maximum(w.sum(1), 1)[:, None]
     else:
         x = np.array(x0_m, dtype=float, copy=True).reshape(n_e, dim)
     ok = w.sum(1) >= dim
-
-    def cost_jac(x):
-        diff = x[:, None, :] - A
-        d = np.sqrt((diff**2).sum(-1) + dz2)
-        res = (d - Rf) * w
-        J = diff / np.maximum(d, 1e-9)[..., None] * w[..., None]
-        return res, J, (res**2).sum(1)
-
-    mu = np.full(n_e, mu0)
-    res, J, cost = cost_jac(x)
-    active = ok.copy()
-    converged = np.zeros(n_e, dtype=bool)
-    eye = np.eye(dim)
-    for _ in range(max_iter):
-        if not active.any():
-            break
-        H = np.einsum("eai,eaj->eij", J, J)
-        gvec = np.einsum("eai,ea->ei", J, res)
-        Hd = H + mu[:, None, None] * (np.einsum("eii->ei", H)[:, :, None] * eye + 1e-12 * eye)
-        step = -np.linalg.solve(Hd, gvec[..., None])[..., 0]
-        step[~active] = 0.0
-        x_new = x + step
-        res_n, J_n, cost_n = cost_jac(x_new)
-        better = active & (cost_n <= cost)
-        x[better], res[better], J[better], cost[better] = (
-            x_new[better], res_n[better], J_n[better], cost_n[better]
-        )
-        mu = np.where(better, mu / 3.0, np.where(active, mu * 4.0, mu))
-        small = np.linalg.norm(step, axis=1) < tol_m
-        done = active & ((better & small) | (mu > 1e12))
-        converged |= done & small
-        active &= ~done
+    model = RangeResiduals(A, R, w, dz=dz_m, floor_m=1e-9)
+    lm = replace(DEPRETER_LM, mu0=float(mu0))
+    it = solve(model, x, active=ok, damping=lm, tol_m=tol_m, max_iter=max_iter)
+    x, converged = it.x, it.converged
     x[~ok] = np.nan
-    return x, converged & ok
+    # exactly dim ranges: two circles (spheres) meet twice, so the fix may be the mirror one
+    return x, converged & (w.sum(1) >= dim + 1)
 
 
 # ---- the calibration object --------------------------------------------------------
