@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import require_data
 
 from uwbml.errors import ConfigError, DataValidationError, SchemaError
 from uwbml.mitigation.calibration.linear import LinearRangeCalibration
@@ -274,11 +275,7 @@ def test_bracket_neighbours_ignore_a_wide_reference():
 
 
 def test_hanyang_train_test_heights():
-    from uwbml.paths import data_root
-
-    base = data_root(required=False)
-    if base is None or not (base / "hanyang2025").is_dir():
-        pytest.skip("Hanyang 2025 data not under the data root (set UWBML_DATA)")
+    require_data("hanyang2025", what="Hanyang 2025 data")
     mod = _load("calib_smaoui")
     rows, skipped = mod.run_hanyang(None, True, lambda msg: None)
     assert skipped is None

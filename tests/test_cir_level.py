@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import require_data
 
 from uwbml.diagnosis.cir_level import (
     CIR_ALL_FEATURES,
@@ -20,7 +21,6 @@ from uwbml.diagnosis.cir_level import (
     simulate_matching,
     split_sessions,
 )
-from uwbml.paths import data_root
 
 TAPS = 1024
 PERIOD_NS = 1.0
@@ -295,12 +295,10 @@ def test_split_sessions_disjoint_per_condition():
 
 # ---- (e) the measured Kolakowski 2018 CIRs ---------------------------------------
 def _kolakowski() -> pd.DataFrame:
-    root = data_root(required=False)
-    if root is None or not (root / "kolakowski2018" / "results").is_dir():
-        pytest.skip("kolakowski2018 not in the data root (set UWBML_DATA or provide ../shared/datasets)")
+    require_data("kolakowski2018", "results", what="kolakowski2018")
     from uwbml.io.importers import read_kolakowski2018
 
-    return read_kolakowski2018(root / "kolakowski2018").frame
+    return read_kolakowski2018(require_data("kolakowski2018")).frame
 
 
 def test_kolakowski_quick_report():

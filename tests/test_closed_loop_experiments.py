@@ -8,8 +8,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import require_data
 
-from uwbml.paths import data_root, repo_root
+from uwbml.paths import repo_root
 
 
 @pytest.mark.parametrize(
@@ -22,9 +23,7 @@ from uwbml.paths import data_root, repo_root
     ],
 )
 def test_closed_loop_script_quick(tmp_path, monkeypatch, script, dataset, min_gain, min_rows):
-    root = data_root(required=False)
-    if root is None or not (root / dataset).is_dir():
-        pytest.skip(f"{dataset} data not under the data root (set UWBML_DATA)")
+    require_data(dataset, what=f"{dataset} data")
     cfg = tmp_path / "fitted" / f"{dataset}.yaml"
     monkeypatch.setattr(sys, "argv", [script, "--out", str(tmp_path / "o"), "--quick", "--write-config", str(cfg)])
     with pytest.raises(SystemExit) as ex:

@@ -14,6 +14,8 @@ import pytest
 
 pytest.importorskip("pooch")
 
+from conftest import require_data
+
 from uwbml.cli import main  # noqa: E402
 from uwbml.datasets import fetch as F  # noqa: E402
 from uwbml.datasets.catalogue import CATALOGUE, DatasetInfo  # noqa: E402
@@ -165,11 +167,10 @@ def test_the_fetched_folder_is_a_data_root(monkeypatch, tmp_path):
 
 def test_registry_hashes_match_the_shared_copies(server, monkeypatch, tmp_path):
     """The packaged registry against the shared copies, served over HTTP and fetched."""
-    base = data_root(required=False)
-    if base is None or not (base / "kolakowski2018" / "results" / "pairs.csv").is_file():
-        pytest.skip("no shared copy of kolakowski2018")
+    require_data("kolakowski2018", "results", "pairs.csv", what="the shared copy of kolakowski2018")
     root, url, _ = server
-    src = base / "kolakowski2018"
+    src = require_data("kolakowski2018")
+    base = src.parent
     for rel in ("results/pairs.csv", "results/labels.csv", "results/anchors.csv", "results/tags.csv", "results/1.log"):
         (root / rel).parent.mkdir(parents=True, exist_ok=True)
         (root / rel).write_bytes((src / rel).read_bytes())

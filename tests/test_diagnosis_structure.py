@@ -7,11 +7,11 @@ import time
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import require_data
 from sklearn.model_selection import KFold
 
 from uwbml.diagnosis import rank_covariates
 from uwbml.diagnosis.structure import MIN_R2, _codes, _oos_r2
-from uwbml.paths import data_root
 
 NOISE_STD_M = 0.05
 ANCHOR_OFFSET_M = {"A0": 0.15, "A1": -0.15, "A2": 0.05, "A3": -0.05}
@@ -165,9 +165,7 @@ def test_bad_parameters_raise():
 
 # ---- the published Kolakowski 2018 data -------------------------------------------
 def test_kolakowski2018_smoke():
-    root = data_root(required=False)
-    if root is None or not (root / "kolakowski2018").is_dir():
-        pytest.skip("no Kolakowski 2018 data in the data root (set UWBML_DATA)")
+    require_data("kolakowski2018", what="Kolakowski 2018 data")
     from uwbml.io.importers import read_kolakowski2018
 
     start = time.perf_counter()

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_data
 
 from uwbml.evaluation.hanyang_dynamic import (
     choose_dims,
@@ -16,7 +17,6 @@ from uwbml.evaluation.hanyang_dynamic import (
     power_nlos_flag,
     truth_at,
 )
-from uwbml.paths import data_root
 
 # ---- epoch formation on a hand-made schedule -------------------------------------
 # anchor 0 (reference) ranges at 0.0, 0.1, 0.2, 0.3; anchor 1 a few ms later in every
@@ -95,11 +95,8 @@ def test_absent_data_returns_empty(tmp_path: Path) -> None:
 
 # ---- the shared measured data -----------------------------------------------------------
 def _dataset() -> Path:
-    root = data_root(required=False)
-    path = root / "hanyang2025" if root is not None else None
-    if path is None or not (path / "Dynamic_measurements").is_dir():
-        pytest.skip("hanyang2025 dynamic runs absent (set UWBML_DATA to the shared datasets)")
-    return path
+    require_data("hanyang2025", "Dynamic_measurements", what="hanyang2025 dynamic runs")
+    return require_data("hanyang2025")
 
 
 @pytest.fixture(scope="module")

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_data
 
 from uwbml.errors import ConfigError, DataValidationError
 from uwbml.io import validate_table
@@ -15,7 +16,6 @@ from uwbml.io.importers.hanyang2025 import (
     read_hanyang2025_dynamic,
     read_hanyang2025_static,
 )
-from uwbml.paths import data_root
 
 HEADER = ",".join(STATIC_COLUMNS)
 SUMMARY = [
@@ -152,10 +152,8 @@ def test_bad_path_and_root_and_mode(tmp_path: Path) -> None:
 
 
 def test_real_static_data() -> None:
-    root = data_root(required=False)
-    folder = None if root is None else root / "hanyang2025"
-    if folder is None or not (folder / "Static_measurements").is_dir():
-        pytest.skip("hanyang2025 static data not found under the data root (set UWBML_DATA)")
+    require_data("hanyang2025", "Static_measurements", what="hanyang2025 static data")
+    folder = require_data("hanyang2025")
     # the shared copy holds a few corrupted serial-log lines: skip and count them
     res = read_hanyang2025_static(folder, errors="skip")
     df = res.frame
@@ -292,10 +290,8 @@ def test_dynamic_lists_every_file_it_does_not_read(tmp_path: Path) -> None:
 
 
 def test_real_dynamic_data() -> None:
-    root = data_root(required=False)
-    folder = None if root is None else root / "hanyang2025"
-    if folder is None or not (folder / "Dynamic_measurements").is_dir():
-        pytest.skip("hanyang2025 dynamic data not found under the data root (set UWBML_DATA)")
+    require_data("hanyang2025", "Dynamic_measurements", what="hanyang2025 dynamic data")
+    folder = require_data("hanyang2025")
     res = read_hanyang2025_dynamic(folder)
     df = res.frame
     assert len(df) > 0

@@ -12,12 +12,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_data
 
 from uwbml.errors import DataValidationError
 from uwbml.io import validate_table
 from uwbml.io.importers import IMPORTERS, read_kolakowski2018
 from uwbml.io.importers.kolakowski2018 import CIR_PERIOD_NS, RX_TIME_WRAP_S
-from uwbml.paths import data_root
 
 N_TAPS = 1016
 ATOL_M = 1e-9  # distances are copied from text, only float rounding may differ
@@ -290,13 +290,7 @@ def test_rx_time_wrap_period():
 
 # ---- the published files (shared data root) --------------------------------------
 def _real_root() -> Path:
-    root = data_root(required=False)
-    if root is None:
-        pytest.skip("no data root (set UWBML_DATA or provide ../shared/datasets)")
-    folder = root / "kolakowski2018" / "results"
-    if not folder.is_dir():
-        pytest.skip(f"{folder} not present: the Kolakowski 2018 logs are not in the data root")
-    return folder.parent
+    return require_data("kolakowski2018", "results", what="the Kolakowski 2018 logs").parent
 
 
 def test_real_data():

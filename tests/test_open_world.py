@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import require_data
 
 from uwbml.diagnosis.open_world import (
     FAMILIES,
@@ -36,7 +37,7 @@ from uwbml.diagnosis.open_world import (
     real_frame,
 )
 from uwbml.io.schema import validate_table
-from uwbml.paths import data_root, repo_root
+from uwbml.paths import repo_root
 
 SEEDS = (0, 1)
 CASES = [(f, s) for f in FAMILIES for s in SEEDS]
@@ -368,12 +369,7 @@ def test_check_case_reads_reports_without_the_new_keys():
 
 # ---- real data with an injected effect -------------------------------------------------
 def _real_or_skip(dataset: str) -> Path:
-    root = data_root(required=False)
-    if root is None or not (root / dataset).is_dir():
-        pytest.skip(
-            f"{dataset} data not under the data root (set UWBML_DATA to the shared datasets)"
-        )
-    return root
+    return require_data(dataset, what=f"{dataset} data").parent
 
 
 def test_real_cases_absent_data_give_none(tmp_path):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import require_data
 
 from uwbml.cli import main
 from uwbml.errors import DataValidationError, ImplausibleDataError
@@ -17,7 +18,6 @@ from uwbml.io import read_dataset, write_parquet
 from uwbml.io.importers import DATA_FOLDERS, IMPORTERS, read_csv_mapped
 from uwbml.io.plausibility import CHECKS, check_plausible, plausibility_findings
 from uwbml.io.testing import make_frame
-from uwbml.paths import data_root
 
 
 def _frame(n_epochs: int = 30) -> pd.DataFrame:
@@ -186,12 +186,7 @@ def test_csv_map_refuses_dbm_values_mapped_as_mw(tmp_path):
 # ---- measured recordings pass --------------------------------------------------------------
 @pytest.mark.parametrize("fmt", ["kolakowski2018", "hanyang2025", "hanyang2025_dynamic"])
 def test_measured_datasets_are_plausible(fmt):
-    root = data_root(required=False)
-    if root is None:
-        pytest.skip("no data root (set UWBML_DATA or provide ../shared/datasets)")
-    src = root / DATA_FOLDERS.get(fmt, fmt)
-    if not src.exists():
-        pytest.skip(f"{src} not in the data root")
+    src = require_data(DATA_FOLDERS.get(fmt, fmt))
     df = IMPORTERS[fmt](src, progress=False).frame
     assert plausibility_findings(df) == []
     df["measured_distance_m"] *= 1000
