@@ -24,6 +24,8 @@ from pathlib import Path
 from ..io.parquet import sha256_file
 from .catalogue import CATALOGUE
 
+__all__ = ["NOT_PUBLISHED", "build", "main"]
+
 #: files present in the public repositories but (partly) not in our copy
 KNOWN_ELSEWHERE: dict[str, list[str]] = {
     # pairs.csv / labels.csv list geometries 1-57

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from ...errors import ConfigError
 
+__all__ = ["SCHEMA_VERSION", "check_dict"]
+
 #: version of every calibration object's ``to_dict()`` layout
 SCHEMA_VERSION = 1
 

@@ -18,6 +18,8 @@ from ...rng import RNGLike, as_generator, child_seed
 from ..links import LinkBatch
 from ..twr import SPEED_OF_LIGHT_M_S
 
+__all__ = ["EffectParams", "EffectResult", "EffectSpec", "RangeEffect", "apply_effects", "build_effects", "load_effects_config", "per_unit_values", "register_effect", "unregister_effect"]
+
 C = SPEED_OF_LIGHT_M_S
 Scheme = Literal["ss_twr", "ds_twr", "alt_ds_twr", "4m_alt_ds_twr"]
 

@@ -16,6 +16,8 @@ from .base import (
     register_effect,
 )
 
+__all__ = ["GroundTwoRay", "gaussian_pulse_sigma_s", "leading_edge_shift_s"]
+
 C = SPEED_OF_LIGHT_M_S
 Scheme = Literal["ss_twr", "ds_twr", "alt_ds_twr", "4m_alt_ds_twr"]
 

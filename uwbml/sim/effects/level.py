@@ -21,6 +21,8 @@ from .base import (
     register_effect,
 )
 
+__all__ = ["RangeBiasTable", "RslBias", "load_range_bias_table", "rsl_range_bias_m"]
+
 C = SPEED_OF_LIGHT_M_S
 Scheme = Literal["ss_twr", "ds_twr", "alt_ds_twr", "4m_alt_ds_twr"]
 

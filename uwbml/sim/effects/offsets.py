@@ -16,6 +16,8 @@ from .base import (
     register_effect,
 )
 
+__all__ = ["ConstantOffset", "EmpiricalError", "ScaleError"]
+
 C = SPEED_OF_LIGHT_M_S
 Scheme = Literal["ss_twr", "ds_twr", "alt_ds_twr", "4m_alt_ds_twr"]
 

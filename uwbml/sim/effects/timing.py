@@ -19,6 +19,8 @@ from .base import (
     register_effect,
 )
 
+__all__ = ["AntennaDelay", "ClockDrift", "TimestampQuantisation"]
+
 C = SPEED_OF_LIGHT_M_S
 Scheme = Literal["ss_twr", "ds_twr", "alt_ds_twr", "4m_alt_ds_twr"]
 
