@@ -28,9 +28,9 @@ from uwbml.envs.policies import (
     TdoaScheme,
     candidate_subsets,
     greedy_gdop_masks,
-    make_policy,
     top_k_mask,
 )
+from uwbml.envs.registry import make_policy
 from uwbml.models.persistence import ModelFileError
 from uwbml.paths import repo_root
 

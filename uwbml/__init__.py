@@ -6,8 +6,7 @@ Sub-packages follow the layers of DESIGN.md: ``devices``, ``channel``, ``sim``,
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
-
+from ._version import __version__
 from .devices import DeviceProfile, get_device, list_devices
 from .errors import (
     ConfigError,

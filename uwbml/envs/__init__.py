@@ -19,7 +19,7 @@ from ..extras import require
 
 gym = require("gymnasium", "uwbml.envs (the gymnasium environments)")
 
-__all__ = ["ENV_IDS", "register_envs"]
+__all__ = ["ENV_IDS", "make_policy", "register_envs"]
 
 #: registered environment id -> entry point
 ENV_IDS: dict[str, str] = {
@@ -36,3 +36,12 @@ def register_envs() -> None:
 
 
 register_envs()
+
+
+def __getattr__(name: str):
+    # the policies pull in the localisation and model code: import them on first use only
+    if name == "make_policy":
+        from .registry import make_policy
+
+        return make_policy
+    raise AttributeError(f"module 'uwbml.envs' has no attribute {name!r}")

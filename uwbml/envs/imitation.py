@@ -28,18 +28,20 @@ from typing import Any
 
 import numpy as np
 
-from .policies import (
+from .observation import (
     DEFAULT_K,
-    HindsightOracle,
     Policy,
-    _feature,
-    _last_fix,
-    _min_anchors,
-    _n_anchors,
-    _resolve_k,
     anchor_features,
-    greedy_gdop_sequence,
+    feature,
+    last_fix,
+    min_anchors,
+    n_anchors,
+    resolve_k,
     top_k_mask,
+)
+from .policies import (
+    HindsightOracle,
+    greedy_gdop_sequence,
 )
 
 __all__ = ["ImitationPolicy", "ResidualTracker", "design_matrix", "leave_one_out_residuals", "DESIGN_COLUMNS_EXTRA"]
@@ -106,8 +108,8 @@ def leave_one_out_residuals(feats: dict[str, np.ndarray], anchors: np.ndarray, l
     """
     from ..localization import localize
 
-    rng_m = _feature(feats, "range")
-    age = _feature(feats, "age")
+    rng_m = feature(feats, "range")
+    age = feature(feats, "age")
     n = rng_m.size
     fresh = (age == 0) & np.isfinite(rng_m) & (rng_m > 0)
     ref = np.repeat((anchors.mean(axis=0) if last_fix is None else np.asarray(last_fix, float))[None], n, axis=0)
@@ -150,20 +152,20 @@ def design_matrix(obs: np.ndarray, info: dict[str, Any], env, tracker: ResidualT
     """
     feats = anchor_features(obs, env)
     names = tuple(env.unwrapped.FEATURES)
-    n = _n_anchors(env)
+    n = n_anchors(env)
     base = np.stack([feats[k] for k in names], axis=1)
-    power = _feature(feats, "rx_power_dbm", "rx_power", "power")
-    p = _feature(feats, "nlos_prob", "nlos")
+    power = feature(feats, "rx_power_dbm", "rx_power", "power")
+    p = feature(feats, "nlos_prob", "nlos")
     anchors = info.get("anchor_positions_m")
     if anchors is None:
         anchors = getattr(env.unwrapped, "anchor_positions_m", None)
     anchors = np.asarray(anchors, dtype=float)
-    pos = _last_fix(info, env)
+    pos = last_fix(info, env)
     if pos is None:
         pos = anchors.mean(axis=0)
     dist = np.linalg.norm(anchors - pos, axis=1)
-    loo = leave_one_out_residuals(feats, anchors, _last_fix(info, env))
-    fresh = _feature(feats, "age") == 0
+    loo = leave_one_out_residuals(feats, anchors, last_fix(info, env))
+    fresh = feature(feats, "age") == 0
     ewma = (tracker if tracker is not None else ResidualTracker()).update(loo, fresh)
     extra = np.stack(
         [
@@ -290,11 +292,11 @@ class ImitationPolicy(Policy):
 
     def act(self, obs, info, env):
         s = self.scores(obs, info, env)
-        k = _resolve_k(env, self.k)
+        k = resolve_k(env, self.k)
         if k is not None:
             return top_k_mask(s, k).astype(np.int8)
         keep = s > self.threshold
-        need = min(_min_anchors(env), s.size)
+        need = min(min_anchors(env), s.size)
         if keep.sum() < need:
             keep = top_k_mask(s, need)
         return keep.astype(np.int8)

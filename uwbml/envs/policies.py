@@ -34,17 +34,25 @@ from __future__ import annotations
 
 from itertools import combinations
 from math import comb
-from typing import Any
 
 import numpy as np
 
 from ..localization.smallmat import sym_trace_inv
 from ..rng import RNGLike, as_generator
+from .observation import (
+    DEFAULT_K,
+    Policy,
+    anchor_features,
+    feature,
+    last_fix,
+    min_anchors,
+    n_anchors,
+    resolve_k,
+    top_k_mask,
+)
 
 __all__ = [
-    "ANCHOR_POLICIES",
     "MAX_ORACLE_SUBSETS",
-    "TDOA_POLICIES",
     "AllAnchors",
     "GdopK",
     "HindsightOracle",
@@ -58,124 +66,11 @@ __all__ = [
     "candidate_subsets",
     "greedy_gdop_masks",
     "greedy_gdop_sequence",
-    "make_policy",
     "top_k_mask",
 ]
 
 #: most subsets the oracle enumerates per epoch (N = 12 free-size: 3,797 with >= 4 anchors)
 MAX_ORACLE_SUBSETS = 5000
-
-#: K used by the K-policies when neither the environment nor the policy fixes one
-DEFAULT_K = 6
-
-
-class Policy:
-    """Base class: ``name``, ``reset()``, ``act(obs, info, env)``."""
-
-    name = "policy"
-
-    def reset(self) -> None:
-        """Forget episode state (called after ``env.reset``)."""
-
-    def act(self, obs: np.ndarray, info: dict[str, Any], env) -> Any:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}(name={self.name!r})"
-
-
-# ----------------------------------------------------------------------------- helpers
-
-
-def _n_anchors(env) -> int:
-    return int(env.unwrapped.n_anchors)
-
-
-def _min_anchors(env) -> int:
-    return int(getattr(env.unwrapped, "min_anchors", 3))
-
-
-def _resolve_k(env, k: int | None) -> int | None:
-    """The exactly-K constraint: the environment's ``k`` wins over the policy's."""
-    env_k = getattr(env.unwrapped, "k", None)
-    if env_k is not None:
-        return int(env_k)
-    return None if k is None else int(k)
-
-
-def top_k_mask(scores: np.ndarray, k: int) -> np.ndarray:
-    """Boolean mask of the ``k`` highest scores along the last axis (ties: lower index).
-
-    Parameters
-    ----------
-    scores : ndarray of shape (..., N)
-    k : int
-        0 to N.
-
-    Returns
-    -------
-    ndarray of shape (..., N), bool, exactly ``k`` True per row.
-
-    Examples
-    --------
-    >>> top_k_mask(np.array([0.1, 0.9, 0.5, 0.9]), 2).astype(int).tolist()
-    [0, 1, 0, 1]
-    """
-    scores = np.asarray(scores, dtype=float)
-    n = scores.shape[-1]
-    if not 0 <= k <= n:
-        raise ValueError(f"k must be in [0, N={n}], got {k}")
-    s = np.where(np.isfinite(scores), scores, -np.inf)
-    # stable descending order: lower index first among equal scores
-    order = np.argsort(-s, axis=-1, kind="stable")[..., :k]
-    mask = np.zeros(scores.shape, dtype=bool)
-    np.put_along_axis(mask, order, True, axis=-1)
-    return mask
-
-
-def anchor_features(obs: np.ndarray, env) -> dict[str, np.ndarray]:
-    """Split a flat observation into the per-anchor feature columns by name.
-
-    Parameters
-    ----------
-    obs : ndarray of shape (N * F + G,)
-        Observation of ``uwbml/AnchorSelection-v0``; the first ``N * F`` values are
-        the anchor-major feature block in the order ``env.unwrapped.FEATURES``.
-    env : AnchorSelectionEnv (or a wrapper)
-
-    Returns
-    -------
-    dict
-        ``{feature name: ndarray of shape (N,)}`` plus ``"_global"`` (the trailing values).
-    """
-    names = tuple(env.unwrapped.FEATURES)
-    n, f = _n_anchors(env), len(names)
-    obs = np.asarray(obs, dtype=float).ravel()
-    if obs.size < n * f:
-        raise ValueError(
-            f"observation has {obs.size} values, fewer than N * F = {n} * {f}; "
-            "is this an AnchorSelection-v0 observation?"
-        )
-    block = obs[: n * f].reshape(n, f)
-    out = {name: block[:, i] for i, name in enumerate(names)}
-    out["_global"] = obs[n * f :]
-    return out
-
-
-def _feature(feats: dict[str, np.ndarray], *candidates: str) -> np.ndarray:
-    """First feature whose name contains one of ``candidates`` (the env's naming may vary)."""
-    for c in candidates:
-        if c in feats:
-            return feats[c]
-    for c in candidates:
-        for name, col in feats.items():
-            if c in name and name != "_global":
-                return col
-    raise KeyError(
-        f"observation has no feature matching {candidates}; FEATURES = "
-        f"{[k for k in feats if k != '_global']}"
-    )
-
 
 # ----------------------------------------------------------------------------- geometry
 
@@ -265,8 +160,8 @@ class AllAnchors(Policy):
     name = "all"
 
     def act(self, obs, info, env):
-        n = _n_anchors(env)
-        k = _resolve_k(env, None)
+        n = n_anchors(env)
+        k = resolve_k(env, None)
         mask = np.ones(n, bool) if k is None else np.arange(n) < k
         return mask.astype(np.int8)
 
@@ -282,8 +177,8 @@ class RandomK(Policy):
         self.rng = as_generator(rng)
 
     def act(self, obs, info, env):
-        n = _n_anchors(env)
-        k = _resolve_k(env, self.k) or min(DEFAULT_K, n)
+        n = n_anchors(env)
+        k = resolve_k(env, self.k) or min(DEFAULT_K, n)
         return top_k_mask(self.rng.random(n), k).astype(np.int8)
 
 
@@ -296,18 +191,10 @@ class StrongestK(Policy):
         self.k = k
 
     def act(self, obs, info, env):
-        n = _n_anchors(env)
-        k = _resolve_k(env, self.k) or min(DEFAULT_K, n)
-        power = _feature(anchor_features(obs, env), "rx_power_dbm", "rx_power", "power")
+        n = n_anchors(env)
+        k = resolve_k(env, self.k) or min(DEFAULT_K, n)
+        power = feature(anchor_features(obs, env), "rx_power_dbm", "rx_power", "power")
         return top_k_mask(power, k).astype(np.int8)
-
-
-def _last_fix(info: dict[str, Any], env) -> np.ndarray | None:
-    est = info.get("estimate_m")
-    if est is None:
-        return None
-    est = np.asarray(est, dtype=float)
-    return est if np.all(np.isfinite(est)) else None
 
 
 class GdopK(Policy):
@@ -324,13 +211,13 @@ class GdopK(Policy):
         self.regulariser = regulariser
 
     def act(self, obs, info, env):
-        n = _n_anchors(env)
-        k = _resolve_k(env, self.k) or min(DEFAULT_K, n)
+        n = n_anchors(env)
+        k = resolve_k(env, self.k) or min(DEFAULT_K, n)
         anchors = info.get("anchor_positions_m")
         if anchors is None:
             anchors = env.unwrapped.anchor_positions_m
         anchors = np.asarray(anchors, dtype=float)
-        pos = _last_fix(info, env)
+        pos = last_fix(info, env)
         if pos is None:
             pos = anchors.mean(axis=0)
         return greedy_gdop_masks(anchors, pos, k, regulariser=self.regulariser).astype(np.int8)
@@ -352,15 +239,15 @@ class NlosFilter(Policy):
 
     def act(self, obs, info, env):
         feats = anchor_features(obs, env)
-        p = _feature(feats, "nlos_prob", "nlos")
-        power = _feature(feats, "rx_power_dbm", "rx_power", "power")
+        p = feature(feats, "nlos_prob", "nlos")
+        power = feature(feats, "rx_power_dbm", "rx_power", "power")
         # tie-break by power (scaled far below one probability step)
         score = -p + 1e-6 * (power - np.max(power))
-        k = _resolve_k(env, self.k)
+        k = resolve_k(env, self.k)
         if k is not None:
             return top_k_mask(score, k).astype(np.int8)
         keep = p <= self.threshold
-        need = min(_min_anchors(env), p.size)
+        need = min(min_anchors(env), p.size)
         if keep.sum() < need:
             keep = top_k_mask(score, need)
         return keep.astype(np.int8)
@@ -416,7 +303,7 @@ class HindsightOracle(Policy):
         self._cache: dict[tuple[int, int | None, int], np.ndarray] = {}
 
     def subsets(self, env) -> np.ndarray:
-        key = (_n_anchors(env), _resolve_k(env, self.k), _min_anchors(env))
+        key = (n_anchors(env), resolve_k(env, self.k), min_anchors(env))
         if key not in self._cache:
             self._cache[key] = candidate_subsets(*key)
         return self._cache[key]
@@ -487,33 +374,3 @@ class TdoaScheme(Policy):
         if getattr(e, "action_mode", "initiator") == "schedule":
             return np.concatenate([[init], resp]).astype(np.int64)
         return int(init)
-
-
-def _lazy_learned(**kw):
-    from .imitation import ImitationPolicy
-
-    return ImitationPolicy(**kw)
-
-
-#: name -> factory for AnchorSelection-v0
-ANCHOR_POLICIES = {
-    "all": AllAnchors,
-    "random_k": RandomK,
-    "strongest_k": StrongestK,
-    "gdop_k": GdopK,
-    "nlos_filter": NlosFilter,
-    "oracle": HindsightOracle,
-    "oracle_lagged": LaggedOracle,
-    "learned": _lazy_learned,
-}
-
-#: name -> factory for TdoaScheduling-v0
-TDOA_POLICIES = {s: (lambda s=s, **kw: TdoaScheme(s, **kw)) for s in TdoaScheme.SCHEMES}
-
-
-def make_policy(name: str, env_kind: str = "anchor", **kwargs) -> Policy:
-    """Policy by its report name (``env_kind``: ``"anchor"`` or ``"tdoa"``)."""
-    table = ANCHOR_POLICIES if env_kind == "anchor" else TDOA_POLICIES
-    if name not in table:
-        raise ValueError(f"unknown {env_kind} policy {name!r}; choose from {sorted(table)}")
-    return table[name](**kwargs)

@@ -30,13 +30,8 @@ from typing import Any
 import numpy as np
 
 from ..localization.smallmat import sym_trace_inv
+from .observation import Policy, anchor_features, last_fix, min_anchors, n_anchors, resolve_k
 from .policies import (
-    Policy,
-    _last_fix,
-    _min_anchors,
-    _n_anchors,
-    _resolve_k,
-    anchor_features,
     greedy_gdop_sequence,
 )
 
@@ -62,7 +57,7 @@ FORMAT_VERSION = 1
 def _context(obs, info, env):
     f = anchor_features(obs, env)
     anchors = np.asarray(info.get("anchor_positions_m", env.unwrapped.anchor_positions_m), dtype=float)
-    pos = _last_fix(info, env)
+    pos = last_fix(info, env)
     if pos is None:
         pos = anchors.mean(axis=0)
     return f, anchors, pos
@@ -71,7 +66,7 @@ def _context(obs, info, env):
 def candidate_family(obs, info, env) -> np.ndarray:
     """Candidate subsets, ndarray of shape (C, N) bool (exactly K ones each under exactly-K)."""
     f, anchors, pos = _context(obs, info, env)
-    n = _n_anchors(env)
+    n = n_anchors(env)
     orders = np.stack(
         [
             np.argsort(-f["rx_power_dbm"], kind="stable"),
@@ -80,8 +75,8 @@ def candidate_family(obs, info, env) -> np.ndarray:
             np.argsort(np.abs(np.nan_to_num(f["residual_m"])), kind="stable"),
         ]
     )  # (4, N)
-    k = _resolve_k(env, None)
-    sizes = np.array([k]) if k is not None else np.arange(min(_min_anchors(env), n), n + 1)
+    k = resolve_k(env, None)
+    sizes = np.array([k]) if k is not None else np.arange(min(min_anchors(env), n), n + 1)
     rank = np.empty_like(orders)
     np.put_along_axis(rank, orders, np.arange(n)[None].repeat(len(orders), 0), axis=1)
     masks = rank[:, None, :] < sizes[None, :, None]  # (4, sizes, N)
@@ -200,15 +195,15 @@ def collect_subset_values(env, driver: Policy, *, seeds, steps: int, options_for
     """Subset features and realised errors of the candidate family plus random subsets, per visited epoch."""
     gen = np.random.default_rng(rng)
     xs, ys = [], []
-    n = _n_anchors(env)
+    n = n_anchors(env)
     for seed in seeds:
         obs, info = env.reset(seed=int(seed), options=options_for_seed(seed) if options_for_seed else None)
         driver.reset()
         for _ in range(steps):
             cand = candidate_family(obs, info, env)
-            size = gen.integers(min(_min_anchors(env), n), n + 1, size=n_random)
+            size = gen.integers(min(min_anchors(env), n), n + 1, size=n_random)
             rnd = np.argsort(gen.random((n_random, n)), axis=1) < size[:, None]
-            k = _resolve_k(env, None)
+            k = resolve_k(env, None)
             subsets = cand if k is not None else np.concatenate([cand, rnd])
             err, _ = env.unwrapped.evaluate_subsets(subsets)
             xs.append(subset_features(obs, info, env, subsets))

@@ -8,14 +8,17 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
 from ..channel.link import ChannelConfig
+from ..devices import get_device
+from ..features import cir_statistics
 from ..mitigation.calibration import LinearRangeCalibration
 from ..sim.config import SimulationConfig
 from ..sim.links import LinkBatch
 from ..sim.simulator import simulate_links
 
-__all__ = ["p2_line_links", "p2_calibration", "p2_errors", "error_stats"]
+__all__ = ["p2_line_links", "p2_calibration", "p2_errors", "error_stats", "p3_cir_statistics", "p3_mixture"]
 
 
 P2_DISTANCES_M = tuple(float(d) for d in range(1, 11))  # 1..10 m
@@ -86,8 +89,48 @@ def p3_mixed_links(n_positions: int = 24, *, seed: int = 0) -> LinkBatch:
 
 def p3_cir_stats(device, *, seed: int, n_positions: int = 24, repeats: int = 2, materials=None, k0_db=None) -> dict:
     """P3 Table 3 statistics of ``device`` on the P3-mixed campaign."""
-    from .demo import p3_cir_statistics
-
     cfg = SimulationConfig(devices=(getattr(device, "id", device),), store_cir=True, channel=ChannelConfig(k0_db=k0_db))
     t = simulate_links(p3_mixed_links(n_positions, seed=seed), device, seed, config=cfg, repeats=repeats, materials=materials).table
     return p3_cir_statistics(t.to_pandas(), getattr(device, "id", device))
+
+
+def _to_1ns(cir: np.ndarray, period_ns: float, toa: np.ndarray):
+    """P3 preprocessing: |CIR|, TDSR resampled to 1 ns by linear interpolation."""
+    a = np.abs(cir)
+    if abs(period_ns - 1.0) < 0.05:
+        return a, period_ns, toa
+    t_src = np.arange(a.shape[1]) * period_ns
+    t_dst = np.arange(0.0, t_src[-1], 1.0)
+    idx = t_dst / period_ns
+    lo = np.floor(idx).astype(int)
+    hi = np.minimum(lo + 1, a.shape[1] - 1)
+    w = idx - lo
+    out = a[:, lo] * (1 - w) + a[:, hi] * w
+    return out, 1.0, toa * period_ns
+
+
+def p3_cir_statistics(df: pd.DataFrame, device_id: str) -> dict:
+    """P3 Table 3 statistics of one device's CIRs, processed as P3 did.
+
+    Absolute value, TDSR downsampled to 1 ns, amplitudes min-max scaled by the
+    dataset-wide minimum and maximum of the device (P3 sec. 3), then
+    significant peaks (> 25 % of the CIR's maximum, >= 2 ns apart) on the raw
+    CIR and energy / MED / RMS from the device's TOA to the end of the buffer.
+    """
+    dev = get_device(device_id)
+    sub = df[df["device"] == device_id]
+    re = np.stack(sub["cir_re"].to_numpy())
+    cir = re + 1j * np.stack(sub["cir_im"].to_numpy()) if dev.cir_complex else re
+    a, period, toa = _to_1ns(cir, dev.cir_period_ns, sub["fp_index"].to_numpy(dtype=float))
+    lo, hi = a.min(), a.max()
+    a = (a - lo) / (hi - lo)
+    st = cir_statistics(a, period, np.clip(toa, 0, a.shape[1] - 1), kind="amplitude")
+    return {
+        "n": int(len(sub)),
+        "n_peaks": float(np.mean(st["n_peaks"])),
+        "first_last_ns": float(np.nanmean(st["first_last_ns"])),
+        "energy": float(np.mean(st["energy"])),
+        "med_ns": float(np.mean(st["med_ns"])),
+        "rms_ns": float(np.mean(st["rms_ns"])),
+        "effective_length_ns": float(np.mean((a.shape[1] - toa) * period)),
+    }

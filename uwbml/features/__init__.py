@@ -12,6 +12,7 @@ from .cir import (
     p4_features,
     significant_peaks,
 )
+from . import diagnostics as _diagnostics  # noqa: F401  (registers DiagnosticFeatures)
 from .representation import (
     AGNOSTIC_FEATURES,
     EXTENDED_FEATURES,

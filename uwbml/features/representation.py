@@ -74,6 +74,7 @@ from .cir import P4_FEATURE_KEYS, P4_FEATURES, cir_statistics, p4_features
 
 __all__ = [
     "REPRESENTATIONS",
+    "register_representation",
     "CIR_REPRESENTATIONS",
     "EXTENDED_FEATURES",
     "AGNOSTIC_FEATURES",
@@ -448,6 +449,18 @@ def calibrated_toa(frame: pd.DataFrame) -> np.ndarray:
 # ---------------------------------------------------------------------------
 # transformers
 # ---------------------------------------------------------------------------
+#: name -> representation class (see :func:`register_representation`)
+_CLASSES: dict[str, type] = {}
+
+
+def register_representation(cls):
+    """Class decorator: make ``cls`` known to :func:`make_representation` and ``from_state`` by ``cls.name``."""
+    if not cls.name or _CLASSES.get(cls.name, cls) is not cls:
+        raise ValueError(f"representation name {cls.name!r} is empty or already taken by {_CLASSES.get(cls.name)}")
+    _CLASSES[cls.name] = cls
+    return cls
+
+
 class Representation:
     """Base of the representations: sklearn-style ``fit`` / ``transform`` plus a JSON state.
 
@@ -503,6 +516,7 @@ class Representation:
         return f"{type(self).__name__}({args})"
 
 
+@register_representation
 class NaiveWindow(Representation):
     """P3's baseline: :func:`toa_window` scaled by a per-device global min-max to [0, 1].
 
@@ -554,6 +568,7 @@ class NaiveWindow(Representation):
         self.max_ = {str(k): float(v) for k, v in state.get("max", {}).items()}
 
 
+@register_representation
 class AgnosticWindow(Representation):
     """Device-agnostic window: equalised power in dB on a common 1 ns grid (see module docstring).
 
@@ -661,6 +676,7 @@ def _native_cir(frame: pd.DataFrame, pos: np.ndarray, device) -> tuple[np.ndarra
     return re, "energy" if device.cir_kind == "energy" else "amplitude"
 
 
+@register_representation
 class P4Features(Representation):
     """The six P4 features (:data:`uwbml.features.cir.P4_FEATURES`) in native units."""
 
@@ -685,6 +701,7 @@ class P4Features(Representation):
         return np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0)  # undefined (zero-energy rows) -> 0
 
 
+@register_representation
 class ExtendedFeatures(P4Features):
     """P4's features plus rise time, peak count, first-path power ratio, first-to-last peak delay
     and the noise-relative energy (:data:`EXTENDED_FEATURES`), native units."""
@@ -702,6 +719,7 @@ class ExtendedFeatures(P4Features):
         return {"first_last_ns": stats["first_last_ns"], "noise_energy_db": _db(np.maximum(excess, 1.0))}
 
 
+@register_representation
 class AgnosticFeatures(Representation):
     """Physical-unit features on the agnostic grid (:data:`AGNOSTIC_FEATURES`).
 
@@ -761,6 +779,7 @@ LINK_DROPPED_FEATURES: tuple[str, ...] = ("fp_snr_db", "peak_snr_db", "energy_db
 LINK_FEATURES: tuple[str, ...] = ("measured_distance_m", "fp_loss_db", "peak_loss_db")
 
 
+@register_representation
 class AgnosticLinkFeatures(Representation):
     """``agnostic_features`` plus the link budget relative to each chip's LOS calibration.
 
@@ -918,11 +937,9 @@ class AgnosticLinkFeatures(Representation):
 
 
 def _classes() -> dict[str, type[Representation]]:
-    # diagnostic_features lives in its own module (it needs no CIR), imported here to avoid a cycle
-    from .diagnostics import DiagnosticFeatures
-
-    return {c.name: c for c in (NaiveWindow, AgnosticWindow, P4Features, ExtendedFeatures, AgnosticFeatures,
-                                AgnosticLinkFeatures, DiagnosticFeatures)}
+    # filled by @register_representation; DiagnosticFeatures registers when uwbml.features
+    # imports uwbml.features.diagnostics (no import back from here: no cycle)
+    return dict(_CLASSES)
 
 
 def make_representation(name: str, **kw) -> Representation:

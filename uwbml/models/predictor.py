@@ -597,7 +597,7 @@ class Predictor:
         -------
         Path of ``metadata.json``.
         """
-        from .. import __version__
+        from .._version import __version__
 
         d = Path(path_dir)
         d.mkdir(parents=True, exist_ok=True)
