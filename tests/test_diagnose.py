@@ -229,3 +229,16 @@ def test_unexplainable_per_geometry_errors_leave_the_loop_open():
     rem = rep["remaining"]
     assert rem["between_groups_share"] + rem["between_links_share"] > 0.9 > 0.1 > rem["within_links_share"]
     assert "a constant error per anchor-tag link" in rem["text"]
+
+
+def test_diag_kept_in_arrow_gives_the_same_report(tmp_path):
+    """`uwbml diagnose` reads diag in Arrow (issue 16, memory): the report must not change."""
+    from uwbml.diagnosis.open_world import make_case
+    from uwbml.io import read_parquet, write_parquet
+
+    case = make_case("humidity", 0)  # the family whose effect lives in diag (diag.humidity_pct)
+    path = write_parquet(case.frame, tmp_path / "case.parquet")
+    reps = [diagnose(read_parquet(path, diag=form), rng=0) for form in ("dicts", "arrow")]
+    a, b = (json.dumps(r, sort_keys=True, default=str) for r in reps)
+    assert a == b
+    assert any("humidity" in s["effect"] for s in reps[0]["steps"])  # the diag covariate was used

@@ -290,3 +290,34 @@ def test_manifest_errors(tmp_path):
     (tmp_path / MANIFEST_NAME).write_text("{")
     with pytest.raises(SchemaError, match="cannot parse the manifest"):
         read_manifest(tmp_path)
+
+
+# ---- diag kept in Arrow (read_parquet(diag="arrow"), issue 16) ------------------------------
+def test_diag_arrow_form_gives_the_numbers_of_the_dict_form(tmp_path):
+    from uwbml.diagnosis.open_world import diag_values
+    from uwbml.diagnosis.structure import _expand_diag
+    from uwbml.features.cir_shape import diag_values as diag_column
+    from uwbml.features.diagnostics import register_values
+    from uwbml.io import diag_arrow
+
+    df = make_frame(10)
+    rng = np.random.default_rng(2)
+    df["diag"] = [None if i % 7 == 3 else {"RXPACC": float(i), **({"humidity_pct": rng.uniform(40, 60)} if i % 2 else {})}
+                  for i in range(len(df))]
+    path = write_parquet(df, tmp_path / "d.parquet")
+    dicts, arrow = read_parquet(path), read_parquet(path, diag="arrow")
+    assert isinstance(arrow["diag"].dtype, pd.ArrowDtype) and arrow.columns.tolist() == dicts.columns.tolist()
+    assert diag_arrow(dicts["diag"]) is None
+    pd.testing.assert_frame_equal(dicts.drop(columns="diag"), arrow.drop(columns="diag"))
+    for sl in (slice(None), slice(5, 23)):  # a slice of an Arrow map keeps its parent's keys: must not leak
+        a, b = dicts.iloc[sl].reset_index(drop=True), arrow.iloc[sl].reset_index(drop=True)
+        pd.testing.assert_frame_equal(_expand_diag(a["diag"]), _expand_diag(b["diag"]))
+        for key in ("RXPACC", "humidity_pct", "absent"):
+            np.testing.assert_array_equal(diag_values(a["diag"], key), diag_values(b["diag"], key))
+            np.testing.assert_array_equal(diag_column(a, key), diag_column(b, key))
+        (va, sa), (vb, sb) = (register_values(f, "rxpacc", from_cir=False) for f in (a, b))
+        np.testing.assert_array_equal(va, vb)
+        assert sa == sb == "diag RXPACC"
+    assert write_parquet(arrow, tmp_path / "again.parquet").read_bytes() == path.read_bytes()
+    with pytest.raises(ValueError, match="diag must be one of"):
+        read_parquet(path, diag="lists")

@@ -69,7 +69,7 @@ def _cmd_diagnose(args) -> int:
     from .diagnosis import diagnose, write_diagnosis_report
 
     src = Path(args.data)
-    df = _read_frame(args.data, "diagnose")
+    df = _read_frame(args.data, "diagnose", diag="arrow")  # diag kept in Arrow: ~190 B/row less (issue 16)
     model = None
     if args.model:
         from .diagnosis.model import load_range_model
@@ -180,7 +180,7 @@ def _raw_range_checks() -> tuple[str, ...]:
     return RANGE_CHECKS
 
 
-def _read_frame(path: str, what: str, skip: tuple[str, ...] = ()):
+def _read_frame(path: str, what: str, skip: tuple[str, ...] = (), diag: str = "dicts"):
     from .io import read_dataset, read_parquet
 
     src = Path(path)
@@ -188,7 +188,7 @@ def _read_frame(path: str, what: str, skip: tuple[str, ...] = ()):
         raise ConfigError(f"{what}: no such file or directory: {src}")
     try:
         # every shard's SHA-256 against its manifest unless --no-verify (pages carry CRCs either way)
-        df = read_dataset(src, verify=VERIFY_SHARDS) if src.is_dir() else read_parquet(src)
+        df = read_dataset(src, verify=VERIFY_SHARDS, diag=diag) if src.is_dir() else read_parquet(src, diag=diag)
     except FileNotFoundError as exc:  # a directory without a shard manifest
         raise ConfigError(f"{what}: {exc}") from None
     return _plausible(df, str(src), skip)

@@ -169,6 +169,11 @@ def model_covariates(df: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
+def _plain_index(frame: pd.DataFrame) -> bool:
+    idx = frame.index
+    return isinstance(idx, pd.RangeIndex) and idx.start == 0 and idx.step == 1
+
+
 def _links(df: pd.DataFrame, cov: pd.DataFrame) -> LinkBatch:
     n = len(df)
 
@@ -224,7 +229,10 @@ def _model_offsets(model: RangeModel, df: pd.DataFrame, covariates, simulated, r
         except Exception:
             dev = get_device(model.device or FALLBACK_DEVICE)
             notes.append(f"{rows.size} rows of unregistered device {dev_id!r} {verb} with the {dev.id!r} profile")
-        links = _links(df.iloc[rows], cov.iloc[rows].reset_index(drop=True))
+        if rows.size == n:  # one device: the frames as they are (no copy of 1e6 rows, issue 16)
+            links = _links(df, cov if _plain_index(cov) else cov.reset_index(drop=True))
+        else:
+            links = _links(df.iloc[rows], cov.iloc[rows].reset_index(drop=True))
         out[rows] = run(effects, links, dev)
     return out + sim_off, notes
 

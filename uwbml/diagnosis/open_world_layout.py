@@ -328,7 +328,11 @@ def diag_values(diag: pd.Series, key: str) -> np.ndarray:
     -------
     ndarray of float64, shape (n_rows,)
     """
-    arr = pa.array(diag, type=pa.map_(pa.string(), pa.float64()), from_pandas=True)
+    from uwbml.io import diag_arrow
+
+    arr = diag_arrow(diag)
+    if arr is None:
+        arr = pa.array(diag, type=pa.map_(pa.string(), pa.float64()), from_pandas=True)
     lengths = np.diff(arr.offsets.to_numpy()) * arr.is_valid().to_numpy(zero_copy_only=False)
     row = np.repeat(np.arange(len(arr)), lengths)
     keys = arr.keys.to_numpy(zero_copy_only=False)

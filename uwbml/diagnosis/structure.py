@@ -74,23 +74,28 @@ def _expand_diag(diag: pd.Series) -> pd.DataFrame:
     """
     import pyarrow as pa
 
-    cells = [d if isinstance(d, (dict, list, tuple)) else None for d in diag.tolist()]
-    try:
-        arr = pa.array(cells, type=pa.map_(pa.string(), pa.float64()))
-    except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, ValueError):
-        records = [dict(d) if d is not None else {} for d in cells]
-        out = pd.DataFrame.from_records(records, index=diag.index)
-        return out.apply(pd.to_numeric, errors="coerce").add_prefix("diag.")
+    from uwbml.io import diag_arrow
+
+    arr = diag_arrow(diag)  # a diag column kept in Arrow (read_parquet(diag="arrow"))
+    if arr is None:
+        cells = [d if isinstance(d, (dict, list, tuple)) else None for d in diag.tolist()]
+        try:
+            arr = pa.array(cells, type=pa.map_(pa.string(), pa.float64()))
+        except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, ValueError):
+            records = [dict(d) if d is not None else {} for d in cells]
+            out = pd.DataFrame.from_records(records, index=diag.index)
+            return out.apply(pd.to_numeric, errors="coerce").add_prefix("diag.")
+        del cells
     offsets = arr.offsets.to_numpy()
     keys = np.asarray(arr.keys.to_numpy(zero_copy_only=False), dtype=object)
     vals = arr.items.to_numpy(zero_copy_only=False).astype(np.float64)
-    row = np.repeat(np.arange(len(cells)), np.diff(offsets))
+    row = np.repeat(np.arange(len(arr)), np.diff(offsets))
     if keys.size == 0:
         return pd.DataFrame(index=diag.index)
     uniq, first, inv = np.unique(keys, return_index=True, return_inverse=True)
     cols = {}
     for j in np.argsort(first, kind="stable"):  # first appearance order, as from_records
-        col = np.full(len(cells), np.nan)
+        col = np.full(len(arr), np.nan)
         m = inv == j
         col[row[m]] = vals[m]
         cols[f"diag.{uniq[j]}"] = col

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from . import diagnostics as _diagnostics  # noqa: F401  (registers DiagnosticFeatures)
 from .cir import (
     CIR_STATISTICS_KEYS,
     P4_FEATURE_KEYS,
@@ -12,7 +13,6 @@ from .cir import (
     p4_features,
     significant_peaks,
 )
-from . import diagnostics as _diagnostics  # noqa: F401  (registers DiagnosticFeatures)
 from .representation import (
     AGNOSTIC_FEATURES,
     EXTENDED_FEATURES,

@@ -99,10 +99,14 @@ def diag_values(frame: pd.DataFrame, key: str) -> np.ndarray:
     import pyarrow as pa
     import pyarrow.compute as pc
 
+    from ..io.parquet import diag_arrow
+
     if "diag" not in frame.columns:
         return np.full(len(frame), np.nan)
     try:
-        arr = pa.array(frame["diag"].tolist(), type=pa.map_(pa.string(), pa.float64()))
+        arr = diag_arrow(frame["diag"])
+        if arr is None:
+            arr = pa.array(frame["diag"].tolist(), type=pa.map_(pa.string(), pa.float64()))
     except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError) as exc:
         raise ValueError(f"frame column diag is not a map of diagnostic name -> number: {exc}") from exc
     return pc.map_lookup(arr, pa.scalar(key, pa.string()), "first").to_numpy(zero_copy_only=False).astype(float)

@@ -171,10 +171,13 @@ def _diag_map(frame: pd.DataFrame):
     """The ``diag`` column as one Arrow map array (None without the column), converted once."""
     import pyarrow as pa
 
+    from ..io.parquet import diag_arrow
+
     if "diag" not in frame.columns:
         return None
     try:
-        return pa.array(frame["diag"].tolist(), type=pa.map_(pa.string(), pa.float64()))
+        arr = diag_arrow(frame["diag"])
+        return arr if arr is not None else pa.array(frame["diag"].tolist(), type=pa.map_(pa.string(), pa.float64()))
     except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError) as exc:
         raise DataValidationError(f"column diag is not a map of diagnostic name -> number: {exc}") from exc
 
@@ -255,6 +258,7 @@ def _compute(reg: dict[str, np.ndarray], name: str) -> np.ndarray:
     raise ValueError(f"unknown diagnostic feature {name!r}; known: {', '.join(DIAGNOSTIC_FEATURES)}")
 
 
+@_rep.register_representation
 class DiagnosticFeatures(_rep.Representation):
     """Diagnostic-register features (:data:`DIAGNOSTIC_FEATURES`), no CIR needed.
 

@@ -9,9 +9,11 @@ from __future__ import annotations
 from .derived import DERIVED_COLUMNS, derived_columns, range_error_m
 from .kinds import magnitude_cir_rows, range_only_datasets
 from .parquet import (
+    DIAG_TYPE,
     MANIFEST_NAME,
     ROW_GROUP_SIZE,
     ShardWriter,
+    diag_arrow,
     iter_shards,
     read_dataset,
     read_manifest,
@@ -59,7 +61,9 @@ __all__ = [
     "to_arrow_table",
     "validate_table",
     "validated_table",
+    "DIAG_TYPE",
     "MANIFEST_NAME",
+    "diag_arrow",
     "ROW_GROUP_SIZE",
     "ShardWriter",
     "iter_shards",

@@ -170,9 +170,45 @@ def _open(path: Path) -> pq.ParquetFile:
         raise SchemaError(f"{path}: not a readable parquet file ({exc})") from exc
 
 
-def _to_pandas(table: pa.Table) -> pd.DataFrame:
+#: the Arrow type of the ``diag`` column (diagnostic name -> number)
+DIAG_TYPE = pa.map_(pa.string(), pa.float64())
+
+#: ways :func:`read_parquet` returns the ``diag`` column
+DIAG_FORMS = ("dicts", "arrow")
+
+
+def _to_pandas(table: pa.Table, diag: str = "dicts") -> pd.DataFrame:
     # diag comes back as dicts (not lists of pairs), CIRs as float32 ndarrays
+    if diag not in DIAG_FORMS:
+        raise ValueError(f"diag must be one of {DIAG_FORMS}, got {diag!r}")
+    if diag == "arrow" and "diag" in table.column_names:
+        at = table.column_names.index("diag")
+        df = table.drop_columns(["diag"]).to_pandas(maps_as_pydicts="strict")
+        df.insert(at, "diag", pd.Series(pd.arrays.ArrowExtensionArray(table.column("diag")), index=df.index))
+        return df
     return table.to_pandas(maps_as_pydicts="strict")
+
+
+def _release_arrow_memory() -> None:
+    """Hand the Arrow pool's freed read buffers back to the OS (about 180 B/row otherwise kept)."""
+    pa.default_memory_pool().release_unused()
+
+
+def diag_arrow(diag: pd.Series) -> pa.MapArray | None:
+    """A ``diag`` column read with ``diag="arrow"`` as one Arrow map array; None for a column of dicts.
+
+    Consumers that vectorise over ``diag`` (``diag.*`` covariates, diagnostic features)
+    take this path first, so both forms give the same numbers.
+    """
+    if not isinstance(diag.dtype, pd.ArrowDtype):
+        return None
+    arr = pa.array(diag.array)
+    if isinstance(arr, pa.ChunkedArray):
+        arr = arr.combine_chunks()
+    if arr.type != DIAG_TYPE:
+        arr = arr.cast(DIAG_TYPE)
+    # a slice keeps its parent's keys and items: copy it so offsets start at 0 and keys/items are its own
+    return pa.concat_arrays([arr]) if arr.offset or (len(arr) and arr.offsets[0].as_py()) else arr
 
 
 def _read_pages(pf: pq.ParquetFile, source: str, columns: list[str] | None) -> pa.Table:
@@ -213,6 +249,7 @@ def read_parquet(
     *,
     columns: Sequence[str] | None = None,
     validate: bool = True,
+    diag: str = "dicts",
 ) -> pd.DataFrame:
     """Read a contract parquet file, or a shard directory, into a DataFrame.
 
@@ -227,12 +264,17 @@ def read_parquet(
         read (CIR checks read the device and CIR columns they need).
     validate : bool, default True
         Check the data contract; False reads the file as it is.
+    diag : {"dicts", "arrow"}, default "dicts"
+        ``diag`` as one dict per row, or kept in Arrow (a ``pandas.ArrowDtype`` map
+        column, rows as lists of (key, value) pairs): about 50 instead of about 240
+        bytes per row, for large inputs (``uwbml diagnose``); read it with
+        :func:`diag_arrow`.
 
     Returns
     -------
     pandas.DataFrame
         With a fresh ``RangeIndex``; CIRs as float32 ndarrays (None where
-        absent), ``diag`` as dicts, nulls as NaN / None.
+        absent), ``diag`` as dicts (or Arrow, above), nulls as NaN / None.
 
     Raises
     ------
@@ -243,8 +285,10 @@ def read_parquet(
     """
     path = Path(path_or_dir)
     if path.is_dir():
-        return read_dataset(path, columns=columns, validate=validate)
-    return _to_pandas(_read_file_table(path, columns, validate))
+        return read_dataset(path, columns=columns, validate=validate, diag=diag)
+    df = _to_pandas(_read_file_table(path, columns, validate), diag)
+    _release_arrow_memory()  # the table is gone once _to_pandas returns
+    return df
 
 
 # ---- shard datasets -------------------------------------------------------------
@@ -659,12 +703,13 @@ def read_dataset(
     columns: Sequence[str] | None = None,
     validate: bool = True,
     verify: bool = False,
+    diag: str = "dicts",
 ) -> pd.DataFrame:
     """Read all shards of a dataset, concatenated in index order.
 
-    Parameters and errors are those of :func:`iter_shards`; the result has a
-    fresh ``RangeIndex``.  For datasets larger than memory, use
-    :func:`iter_shards`.
+    Parameters and errors are those of :func:`iter_shards` (``diag`` as in
+    :func:`read_parquet`); the result has a fresh ``RangeIndex``.  For datasets
+    larger than memory, use :func:`iter_shards`.
     """
     tables = list(_iter_tables(Path(directory), columns, validate, verify))
     if not tables:
@@ -676,4 +721,7 @@ def read_dataset(
         table = pa.concat_tables(tables, promote_options="default")
     except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
         raise SchemaError(f"{directory}: shards have incompatible column types ({exc})") from None
-    return _to_pandas(to_arrow_table(table, source=str(directory)) if validate else table)
+    df = _to_pandas(to_arrow_table(table, source=str(directory)) if validate else table, diag)
+    del tables, table
+    _release_arrow_memory()
+    return df

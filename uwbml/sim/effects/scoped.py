@@ -164,7 +164,11 @@ def region_levels(tag_x: np.ndarray, tag_y: np.ndarray, x_cuts=(), y_cuts=(), el
     else:
         i = np.searchsorted(np.asarray(x_cuts, float), np.nan_to_num(tx), side="right")
         j = np.searchsorted(np.asarray(y_cuts, float), np.nan_to_num(ty), side="right")
-        lab = np.char.add(np.char.add("r", i.astype(str)), np.char.add("_", j.astype(str))).astype(object)
+        # one label string per grid cell, shared by its rows (not one string per row: 1e6 rows)
+        cell = i * (len(y_cuts) + 1) + j
+        uniq, inv = np.unique(cell, return_inverse=True)
+        names = np.array([f"r{c // (len(y_cuts) + 1)}_{c % (len(y_cuts) + 1)}" for c in uniq.tolist()], dtype=object)
+        lab = names[inv.reshape(-1)] if uniq.size else np.zeros(0, dtype=object)
     lab[~(np.isfinite(tx) & np.isfinite(ty))] = ""
     return lab
 
@@ -188,9 +192,9 @@ def scope_levels(scope: str, values=None, *, tag_x=None, tag_y=None, regions: Ma
 
 def _lookup(levels: np.ndarray, table: Mapping[str, object], default):
     """Per-row value of ``table[level]`` (``default`` for unlisted levels), via the unique levels."""
-    uniq, inv = np.unique(levels.astype(str), return_inverse=True)
+    codes, uniq = pd.factorize(pd.Series(levels, dtype=object).astype(str), sort=True)  # no fixed-width copy
     vals = [table.get(u, default) for u in uniq]
-    return vals, inv.reshape(-1)
+    return vals, codes.astype(np.intp)
 
 
 @register_effect
