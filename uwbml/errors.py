@@ -10,6 +10,7 @@ from __future__ import annotations
 
 __all__ = [
     "UwbmlError",
+    "InvalidValueError",
     "ConfigError",
     "UnknownDeviceError",
     "SchemaError",
@@ -23,6 +24,14 @@ __all__ = [
 
 class UwbmlError(Exception):
     """Base class of all uwbml errors."""
+
+
+class InvalidValueError(UwbmlError, ValueError):
+    """An argument the function cannot use: a wrong shape, a value out of range, an unknown name.
+
+    The message names the argument and what was expected.  (Files, tables and configs
+    have their own subclasses below; this is the rest.)
+    """
 
 
 class ConfigError(UwbmlError, ValueError):

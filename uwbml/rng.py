@@ -17,6 +17,8 @@ import os
 
 import numpy as np
 
+from .errors import InvalidValueError
+
 __all__ = ["NOISE_BACKENDS", "RNGLike", "as_generator", "child_seed", "gaussian_fill", "noise_backend"]
 
 #: backends of :func:`gaussian_fill`
@@ -107,7 +109,7 @@ def gaussian_fill(out: np.ndarray, std: float, rng: np.random.Generator, backend
             f"(c_contiguous={out.flags.c_contiguous}, writeable={out.flags.writeable})"
         )
     if not std >= 0:
-        raise ValueError(f"std must be >= 0, got {std}")
+        raise InvalidValueError(f"std must be >= 0, got {std}")
     name = noise_backend(backend)
     seed = int(rng.integers(0, 2**63 - 1))
     if not out.size:

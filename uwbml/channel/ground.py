@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import InvalidValueError
 from .pathloss import SPEED_OF_LIGHT_M_S
 
 __all__ = ["ground_reflection", "ground_excess_delay_s", "fresnel_reflection"]
@@ -34,7 +35,7 @@ def fresnel_reflection(grazing_angle_rad, eps_r: complex, polarisation: str = "v
     -1.0
     """
     if np.isrealobj(eps_r) and not eps_r > 1:
-        raise ValueError(f"eps_r must be > 1 (relative permittivity of the ground), got {eps_r}")
+        raise InvalidValueError(f"eps_r must be > 1 (relative permittivity of the ground), got {eps_r}")
     psi = np.asarray(grazing_angle_rad, dtype=float)
     s, c2 = np.sin(psi), np.cos(psi) ** 2
     root = np.sqrt(eps_r - c2) if np.isrealobj(eps_r) else np.sqrt(eps_r - c2 + 0j)
@@ -42,7 +43,7 @@ def fresnel_reflection(grazing_angle_rad, eps_r: complex, polarisation: str = "v
         return (eps_r * s - root) / (eps_r * s + root)
     if polarisation == "horizontal":
         return (s - root) / (s + root)
-    raise ValueError(f"polarisation must be 'vertical' or 'horizontal', got {polarisation!r}")
+    raise InvalidValueError(f"polarisation must be 'vertical' or 'horizontal', got {polarisation!r}")
 
 
 def ground_reflection(

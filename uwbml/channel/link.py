@@ -18,7 +18,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
-from ..errors import ConfigError
+from ..errors import ConfigError, InvalidValueError
 from ..paths import config_dir
 from ..rng import RNGLike, as_generator
 from .ground import ground_reflection
@@ -129,7 +129,7 @@ def check_distances(distance_m: np.ndarray) -> None:
     bad = ~np.isfinite(d) | (d <= 0)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise ValueError(f"distance_m must be finite and > 0; row {i} is {d[i]}")
+        raise InvalidValueError(f"distance_m must be finite and > 0; row {i} is {d[i]}")
 
 
 def propagate(
@@ -173,7 +173,7 @@ def propagate(
     n = d.shape[0]
     cond = np.asarray(condition).astype(str)
     if cond.shape != (n,):
-        raise ValueError(f"condition must have shape ({n},), got {cond.shape}")
+        raise InvalidValueError(f"condition must have shape ({n},), got {cond.shape}")
     check_distances(d)
     mats = materials or load_materials(cfg.materials_file)
     groups = np.unique(cond)

@@ -40,7 +40,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict
 
-from ..errors import ConfigError
+from ..errors import ConfigError, InvalidValueError
 from ..paths import config_dir
 from ..rng import RNGLike, as_generator, gaussian_fill
 
@@ -272,7 +272,7 @@ def sv_rays(
         common scale) and the scattering phase (rad, uniform).
     """
     if n <= 0:
-        raise ValueError(f"n must be positive, got {n}")
+        raise InvalidValueError(f"n must be positive, got {n}")
     p = params
     L = int(max_clusters)
     n_cl = np.clip(rng.poisson(p.Lmean, size=n), 1, L)

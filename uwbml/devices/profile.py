@@ -18,6 +18,8 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from ..errors import InvalidValueError
+
 __all__ = [
     "DeviceProfile",
     "ToaEstimatorConfig",
@@ -101,14 +103,14 @@ class ToaEstimatorConfig(_Frozen):
     @classmethod
     def _ordered(cls, v: tuple[float, float]) -> tuple[float, float]:
         if v[0] > v[1]:
-            raise ValueError(f"first_path_index must be (low, high), got {v}")
+            raise InvalidValueError(f"first_path_index must be (low, high), got {v}")
         return v
 
     @field_validator("first_path_index_quantiles")
     @classmethod
     def _quantiles(cls, v: tuple[float, ...] | None) -> tuple[float, ...] | None:
         if v is not None and (len(v) < 2 or np.any(np.diff(v) < 0) or not np.all(np.isfinite(v))):
-            raise ValueError(f"first_path_index_quantiles must be >= 2 finite non-decreasing values, got {v}")
+            raise InvalidValueError(f"first_path_index_quantiles must be >= 2 finite non-decreasing values, got {v}")
         return v
 
 
@@ -182,7 +184,7 @@ class DiagnosticSpec(_Frozen):
     @classmethod
     def _known(cls, v: str) -> str:
         if v not in DIAGNOSTIC_QUANTITIES:
-            raise ValueError(f"unknown diagnostic quantity {v!r}; expected one of {DIAGNOSTIC_QUANTITIES}")
+            raise InvalidValueError(f"unknown diagnostic quantity {v!r}; expected one of {DIAGNOSTIC_QUANTITIES}")
         return v
 
 
@@ -214,11 +216,11 @@ class PulseTemplate(_Frozen):
     def _shape(self) -> PulseTemplate:
         n = len(self.re)
         if n < 3 or n % 2 == 0:
-            raise ValueError(f"pulse_template.re must have an odd length >= 3 (centre sample = t 0), got {n}")
+            raise InvalidValueError(f"pulse_template.re must have an odd length >= 3 (centre sample = t 0), got {n}")
         if self.im and len(self.im) != n:
-            raise ValueError(f"pulse_template.im has {len(self.im)} samples, re has {n}; give both or re only")
+            raise InvalidValueError(f"pulse_template.im has {len(self.im)} samples, re has {n}; give both or re only")
         if not np.any(np.asarray(self.re)) and not np.any(np.asarray(self.im or (0.0,))):
-            raise ValueError("pulse_template is all zeros")
+            raise InvalidValueError("pulse_template is all zeros")
         return self
 
     @property
@@ -310,13 +312,13 @@ class AccumulatorModel(_Frozen):
     def _check(self) -> AccumulatorModel:
         q = self.symbols_quantiles
         if q is not None and (len(q) < 2 or np.any(np.diff(q) < 0) or q[0] < 1):
-            raise ValueError(f"accumulator.symbols_quantiles must be >= 2 non-decreasing values >= 1, got {q}")
+            raise InvalidValueError(f"accumulator.symbols_quantiles must be >= 2 non-decreasing values >= 1, got {q}")
         for name in ("noise_filter", "self_noise_filter"):
             re, im = getattr(self, f"{name}_re"), getattr(self, f"{name}_im")
             if im and len(im) != len(re):
-                raise ValueError(f"accumulator.{name}_im must have as many taps as {name}_re (or be empty)")
+                raise InvalidValueError(f"accumulator.{name}_im must have as many taps as {name}_re (or be empty)")
             if re and not np.any(np.asarray(re + im)):
-                raise ValueError(f"accumulator.{name}_re is all zeros")
+                raise InvalidValueError(f"accumulator.{name}_re is all zeros")
         return self
 
     def noise_filter(self, which: str = "thermal") -> np.ndarray | None:
@@ -380,25 +382,25 @@ class DeviceProfile(_Frozen):
     @model_validator(mode="after")
     def _consistent(self) -> DeviceProfile:
         if self.cir_taps not in self.cir_taps_allowed:
-            raise ValueError(f"cir_taps={self.cir_taps} not in cir_taps_allowed={self.cir_taps_allowed}")
+            raise InvalidValueError(f"cir_taps={self.cir_taps} not in cir_taps_allowed={self.cir_taps_allowed}")
         if self.default_mode not in self.modes:
-            raise ValueError(f"default_mode {self.default_mode!r} not in modes {sorted(self.modes)}")
+            raise InvalidValueError(f"default_mode {self.default_mode!r} not in modes {sorted(self.modes)}")
         if self.default_twr not in self.twr_schemes:
-            raise ValueError(f"default_twr {self.default_twr!r} not in twr_schemes {self.twr_schemes}")
+            raise InvalidValueError(f"default_twr {self.default_twr!r} not in twr_schemes {self.twr_schemes}")
         if self.cir_complex != (self.cir_kind == "complex_baseband"):
-            raise ValueError("cir_complex must be true exactly when cir_kind is complex_baseband")
+            raise InvalidValueError("cir_complex must be true exactly when cir_kind is complex_baseband")
         hi = self.toa.first_path_index[1]
         if hi >= self.cir_taps - 4:
-            raise ValueError(f"toa.first_path_index {self.toa.first_path_index} leaves no room in {self.cir_taps} taps")
+            raise InvalidValueError(f"toa.first_path_index {self.toa.first_path_index} leaves no room in {self.cir_taps} taps")
         q = self.toa.first_path_index_quantiles
         if q is not None and (q[0] < 0 or q[-1] >= self.cir_taps - 4):
-            raise ValueError(f"toa.first_path_index_quantiles span {q[0]}..{q[-1]}: outside 0..{self.cir_taps - 4} taps")
+            raise InvalidValueError(f"toa.first_path_index_quantiles span {q[0]}..{q[-1]}: outside 0..{self.cir_taps - 4} taps")
         if self.accumulator is not None and (self.power_formula is None or self.cir_kind != "complex_baseband"):
-            raise ValueError(
+            raise InvalidValueError(
                 f"device {self.id!r}: accumulator needs a power_formula (A, RXPACC) and cir_kind complex_baseband"
             )
         if self.pulse_template is not None and self.cir_kind == "rf_real":
-            raise ValueError(f"device {self.id!r}: pulse_template is a baseband pulse; cir_kind rf_real renders the RF waveform")
+            raise InvalidValueError(f"device {self.id!r}: pulse_template is a baseband pulse; cir_kind rf_real renders the RF waveform")
         return self
 
     # ---- derived quantities -------------------------------------------------
@@ -437,10 +439,10 @@ class DeviceProfile(_Frozen):
         }
         key = (scheme, role)
         if key not in counts:
-            raise ValueError(f"unknown (scheme, role) {key}; expected one of {sorted(counts)}")
+            raise InvalidValueError(f"unknown (scheme, role) {key}; expected one of {sorted(counts)}")
         n_tx, n_rx = counts[key]
         if m.tx_w is None or m.rx_w is None:
-            raise ValueError(
+            raise InvalidValueError(
                 f"device {self.id!r} mode {mode or self.default_mode!r} has no published TX/RX power; "
                 "energy per exchange is unknown"
             )

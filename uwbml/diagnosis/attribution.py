@@ -33,6 +33,7 @@ from uwbml.io.derived import derived_columns
 from uwbml.rng import RNGLike, as_generator
 from uwbml.sim.effects.scoped import GROUP_SCOPES
 
+from ..errors import InvalidValueError
 from .hypotheses import (
     SIMULATOR_COVARIATES,
     Combination,
@@ -299,13 +300,13 @@ def _residual(df: pd.DataFrame, residual: str | Sequence[float] | np.ndarray) ->
             return pd.to_numeric(df[residual], errors="coerce").to_numpy(float)
         if residual == "range_error_m" and "measured_distance_m" in df.columns:
             return derived_columns(df)["range_error_m"].to_numpy(float)
-        raise ValueError(
+        raise InvalidValueError(
             f"residual column {residual!r} is not in the frame (columns: {list(df.columns)[:12]}...); "
             "pass the column name or an array of measured-minus-predicted ranges"
         )
     y = np.asarray(residual, dtype=float).reshape(-1)
     if y.size != len(df):
-        raise ValueError(f"residual has {y.size} values but the frame has {len(df)} rows")
+        raise InvalidValueError(f"residual has {y.size} values but the frame has {len(df)} rows")
     return y
 
 
@@ -350,7 +351,7 @@ def fit_best_effect(
     y_all = _residual(df, residual)
     ok = np.isfinite(y_all)
     if not ok.any():
-        raise ValueError("residual is all NaN: no row has ground truth to fit an effect to")
+        raise InvalidValueError("residual is all NaN: no row has ground truth to fit an effect to")
     df, y = df.loc[ok], y_all[ok]
     if len(df) > max_rows:
         keep = np.sort(gen.choice(len(df), size=max_rows, replace=False))
@@ -358,7 +359,7 @@ def fit_best_effect(
     try:
         codes, _ = cv_groups(df, "session" if groups is None else groups)
     except ValueError as exc:
-        raise ValueError(f"fit_best_effect needs at least 2 cross-validation groups: {exc}") from None
+        raise InvalidValueError(f"fit_best_effect needs at least 2 cross-validation groups: {exc}") from None
     folds = list(GroupKFold(n_splits=min(n_splits, np.unique(codes).size)).split(y, groups=codes))
     d = Design(model_covariates(df))
     if top_covariates is not None:

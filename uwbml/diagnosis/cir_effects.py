@@ -49,6 +49,7 @@ import numpy as np
 import pandas as pd
 
 from ..devices import get_device
+from ..errors import InvalidValueError
 from .cir_estimators import (
     CHANNEL_CENTRE_HZ,
     _device,
@@ -203,7 +204,7 @@ def fit_gain_compression(rx_in_dbm: np.ndarray, rx_out_dbm: np.ndarray, *, step_
     ok = np.isfinite(x) & np.isfinite(y)
     x, y = x[ok], y[ok]
     if x.size < 3:
-        raise ValueError(f"fit_gain_compression needs >= 3 finite (input, output) pairs, got {x.size}")
+        raise InvalidValueError(f"fit_gain_compression needs >= 3 finite (input, output) pairs, got {x.size}")
     best = (None, float(np.mean(y - x)), float(np.std(y - x)))  # linear: no knee
     for k in np.arange(x.min() - 30.0, x.max() + 10.0 + 1e-9, step_db):
         r = y - x + 10.0 * np.log10(1.0 + 10.0 ** ((x - k) / 10.0))

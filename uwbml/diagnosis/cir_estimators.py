@@ -27,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from ..devices import DeviceProfile, get_device
+from ..errors import InvalidValueError
 from ..features.cir_shape import check_cir_frame, diag_values
 from .cir_setup import CirSetup, _sim_conditions
 
@@ -88,7 +89,7 @@ def _noise_stats(frame: pd.DataFrame):
 def _rxpacc(frame: pd.DataFrame) -> np.ndarray:
     n = diag_values(frame, "RXPACC")
     if not np.isfinite(n).any():
-        raise ValueError("the measured rows report no RXPACC (diag key 'RXPACC'): the accumulator effects need it")
+        raise InvalidValueError("the measured rows report no RXPACC (diag key 'RXPACC'): the accumulator effects need it")
     return n
 
 
@@ -191,7 +192,7 @@ def estimate_pulse_template(
     sim_cond = np.array([setup.condition_map.get(c, c) for c in _sim_conditions(frame)])
     sub = frame[np.isin(sim_cond, list(conditions))]
     if len(sub) < min_rows:
-        raise ValueError(f"estimate_pulse_template: {len(sub)} rows of condition(s) {list(conditions)}; need {min_rows}")
+        raise InvalidValueError(f"estimate_pulse_template: {len(sub)} rows of condition(s) {list(conditions)}; need {min_rows}")
     re, im = _planes(sub)
     h = re + 1j * im
     amp = np.abs(h)
@@ -213,7 +214,7 @@ def estimate_pulse_template(
         delta = np.clip(np.where(curv < 0, 0.5 * (lm - lp) / curv, 0.0), -0.5, 0.5)
     use = strongest & (pnr >= min_peak_to_noise_db) & np.isfinite(delta)
     if use.sum() < min_rows:
-        raise ValueError(
+        raise InvalidValueError(
             f"estimate_pulse_template: {int(use.sum())} rows have a first path that is their strongest and "
             f">= {min_peak_to_noise_db} dB above the noise; need {min_rows}"
         )
@@ -278,7 +279,7 @@ def estimate_first_path_quantiles(
     sim_cond = np.array([setup.condition_map.get(c, c) for c in _sim_conditions(frame)])
     fp = frame["fp_index"].to_numpy(dtype=float)[np.isin(sim_cond, list(conditions))]
     if fp.size < 10:
-        raise ValueError(f"estimate_first_path_quantiles: {fp.size} rows of condition(s) {list(conditions)}; need 10")
+        raise InvalidValueError(f"estimate_first_path_quantiles: {fp.size} rows of condition(s) {list(conditions)}; need 10")
     dev = _device(setup, frame)
     q = np.asarray(_quantiles(fp)) + crossing_lead_taps(dev)
     return {"device.toa.first_path_index_quantiles": [float(x) for x in np.clip(q, 0.0, dev.cir_taps - 5.0)]}
@@ -339,7 +340,7 @@ def _noise_rows(frame: pd.DataFrame) -> dict[str, np.ndarray]:
     pk = np.sqrt(re**2 + im**2).max(axis=1)
     ok = np.isfinite(n) & (n > 0) & np.isfinite(sd) & (sd > 0) & (m >= 16)
     if ok.sum() < 10:
-        raise ValueError(f"the noise fit needs 10 rows with RXPACC and a noise window; {int(ok.sum())} have both")
+        raise InvalidValueError(f"the noise fit needs 10 rows with RXPACC and a noise window; {int(ok.sum())} have both")
     return {"n": n, "pk": pk, "sd": sd, "m": m, "ok": ok}
 
 
@@ -398,7 +399,7 @@ def estimate_dc_offset(frame: pd.DataFrame) -> dict[str, Any]:
     dc, sd, m, _, _ = _noise_stats(frame)
     ok = np.isfinite(n) & (n > 0) & np.isfinite(dc) & (m >= 16)
     if ok.sum() < 10:
-        raise ValueError(f"estimate_dc_offset: {int(ok.sum())} rows with RXPACC and a noise window; need 10")
+        raise InvalidValueError(f"estimate_dc_offset: {int(ok.sum())} rows with RXPACC and a noise window; need 10")
     d = dc[ok] / n[ok]
     med = complex(np.median(d.real), np.median(d.imag))
     mad = 0.5 * (np.median(np.abs(d.real - med.real)) + np.median(np.abs(d.imag - med.imag))) * 1.4826
@@ -446,7 +447,7 @@ def estimate_noise_filter(
     s_t, s_s = (np.ones(n), np.zeros(n)) if shares is None else (np.asarray(v, float) for v in shares)
     ok = np.isfinite(s_t) & np.isfinite(s_s) & (mask.sum(axis=1) >= 16)
     if ok.sum() < 10:
-        raise ValueError(f"estimate_noise_filter: {int(ok.sum())} rows with a noise window; need 10")
+        raise InvalidValueError(f"estimate_noise_filter: {int(ok.sum())} rows with a noise window; need 10")
     x, mask, s_t, s_s = x[ok], mask[ok], s_t[ok], s_s[ok]
     design = np.c_[s_t, s_s]
     two = np.ptp(s_s) > 0.05 and np.linalg.matrix_rank(design) == 2
@@ -518,14 +519,14 @@ def median_delay_profile(
 
     pf = dev.power_formula
     if pf is None:
-        raise ValueError(f"device {dev.id!r} has no power_formula: the tap powers have no absolute scale")
+        raise InvalidValueError(f"device {dev.id!r} has no power_formula: the tap powers have no absolute scale")
     n = _rxpacc(frame)
     dc, sd, _, _, _ = _noise_stats(frame)
     re, im = _planes(frame)
     period = float(np.median(frame["cir_period_ns"].to_numpy(dtype=float)))
     k = int(np.round(max_delay_ns / period))
     if len(frame) == 0:
-        raise ValueError("median_delay_profile: no rows")
+        raise InvalidValueError("median_delay_profile: no rows")
     fl = np.floor(frame["fp_index"].to_numpy(dtype=float)).astype(np.int64)
     idx = np.clip(fl[:, None] + np.arange(k), 0, re.shape[1] - 1)
     h = np.take_along_axis(re, idx, axis=1) + 1j * np.take_along_axis(im, idx, axis=1) - dc[:, None]

@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..errors import InvalidValueError
 from ..features.cir_shape import (
     CIR_ALL_FEATURES,
     CIR_LEVEL_FEATURES,
@@ -135,7 +136,7 @@ def compare_cir_features(
     """
     missing = [f for f in features if f not in measured_feats.columns or f not in simulated_feats.columns]
     if missing:
-        raise ValueError(f"features {missing} are not columns of both frames; compute them with cir_level_features")
+        raise InvalidValueError(f"features {missing} are not columns of both frames; compute them with cir_level_features")
     seed = int(as_generator(rng).integers(2**31 - 1))
     out: dict[str, Any] = {"n_measured": int(len(measured_feats)), "n_simulated": int(len(simulated_feats))}
     out.update(wasserstein_table(measured_feats, simulated_feats, features))

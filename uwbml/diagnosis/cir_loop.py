@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..errors import InvalidValueError
 from ..features.cir_shape import CIR_ALL_FEATURES, cir_level_features
 from ..rng import RNGLike, as_generator
 from .cir_effects import CANDIDATES, TRACE_TABLE, CirCandidate, FitContext
@@ -349,16 +350,16 @@ def run_cir_loop(
 
     fit_mask, test_mask = np.asarray(fit_mask, bool), np.asarray(test_mask, bool)
     if len(fit_mask) != len(frame) or len(test_mask) != len(frame):
-        raise ValueError(f"fit_mask / test_mask must have len(frame) = {len(frame)} entries")
+        raise InvalidValueError(f"fit_mask / test_mask must have len(frame) = {len(frame)} entries")
     if not fit_mask.any() or not test_mask.any():
-        raise ValueError("run_cir_loop needs rows in both the fit and the held-out half (split_sessions)")
+        raise InvalidValueError("run_cir_loop needs rows in both the fit and the held-out half (split_sessions)")
     if (fit_mask & test_mask).any() and not (fit_mask == test_mask).all():
-        raise ValueError("fit_mask and test_mask overlap; the held-out sessions must not be used for fitting")
+        raise InvalidValueError("fit_mask and test_mask overlap; the held-out sessions must not be used for fitting")
     cands = dict(candidates or CANDIDATES)
     table = dict(trace or TRACE_TABLE)
     unknown = sorted({c for v in table.values() for c in v} - set(cands))
     if unknown:
-        raise ValueError(f"trace table names unknown candidate(s) {unknown}; known: {sorted(cands)}")
+        raise InvalidValueError(f"trace table names unknown candidate(s) {unknown}; known: {sorted(cands)}")
     seed = int(as_generator(rng).integers(2**31 - 1))
     dev_id = str(frame["device"].iloc[0]) if "device" in frame.columns else None
     setup = setup or CirSetup()

@@ -22,6 +22,7 @@ import yaml
 from ..channel.link import ChannelConfig
 from ..channel.obstacles import load_materials
 from ..devices import DeviceProfile, get_device
+from ..errors import InvalidValueError
 from ..paths import config_dir
 from ..rng import RNGLike, as_generator
 
@@ -56,16 +57,16 @@ def _copy_nested(model, path: Sequence[str], value):
 
     head, *rest = path
     if model is None:
-        raise ValueError(f"cannot set {head!r} inside a section that is not set (None); set the whole section first")
+        raise InvalidValueError(f"cannot set {head!r} inside a section that is not set (None); set the whole section first")
     if head not in type(model).model_fields:
-        raise ValueError(f"{type(model).__name__} has no field {head!r}; fields: {sorted(type(model).model_fields)}")
+        raise InvalidValueError(f"{type(model).__name__} has no field {head!r}; fields: {sorted(type(model).model_fields)}")
     new = value if not rest else _copy_nested(getattr(model, head), rest, value)
     if not rest and hasattr(getattr(model, head), "mean") and not hasattr(value, "mean"):
         new = getattr(model, head).model_copy(update={"mean": float(value)})  # Normal: set its mean
     try:
         return type(model).model_validate({**dict(model), head: new})
     except ValidationError as exc:
-        raise ValueError(f"{type(model).__name__}.{head} = {value!r} is not valid: {exc}") from exc
+        raise InvalidValueError(f"{type(model).__name__}.{head} = {value!r} is not valid: {exc}") from exc
 
 
 def _get_nested(model, path: Sequence[str]):
@@ -117,7 +118,7 @@ class CirSetup:
             return self.condition_map.get(rest, rest)
         if key == "height_m":
             return self.height_m
-        raise ValueError(f"unknown override key {key!r}; expected channel.*, device.*, material.*, condition_map.* or height_m")
+        raise InvalidValueError(f"unknown override key {key!r}; expected channel.*, device.*, material.*, condition_map.* or height_m")
 
     def with_overrides(self, overrides: Mapping[str, Any], frame_device: str | None = None) -> CirSetup:
         """A copy with ``overrides`` applied.
@@ -142,7 +143,7 @@ class CirSetup:
                 name, _, attr = rest.partition(".")
                 name = s._material_name(name)
                 if name not in s.materials:
-                    raise ValueError(f"override {key!r}: unknown material {name!r}; known: {sorted(s.materials)}")
+                    raise InvalidValueError(f"override {key!r}: unknown material {name!r}; known: {sorted(s.materials)}")
                 mats = dict(s.materials)
                 mats[name] = _copy_nested(mats[name], attr.split("."), value)
                 s = replace(s, materials=mats)
@@ -225,13 +226,13 @@ def simulate_matching(
             height_m=height_m,
         )
     if len(frame) == 0:
-        raise ValueError("frame is empty: nothing to simulate")
+        raise InvalidValueError("frame is empty: nothing to simulate")
     if static_sessions:
         return _simulate_static(frame, setup, rng)
     need = ["anchor_x_m", "anchor_y_m", "tag_x_m", "tag_y_m"]
     missing = [c for c in need if c not in frame.columns]
     if missing:
-        raise ValueError(f"simulate_matching needs tag and anchor positions; column(s) {missing} missing")
+        raise InvalidValueError(f"simulate_matching needs tag and anchor positions; column(s) {missing} missing")
     gen = as_generator(rng)
 
     def pos(prefix: str) -> np.ndarray:

@@ -43,6 +43,8 @@ from uwbml.channel.ground import ground_excess_delay_s
 from uwbml.sim.effects.ground import gaussian_pulse_sigma_s, leading_edge_shift_s
 from uwbml.sim.effects.scoped import GROUP_SCOPES, mechanism_basis, n_basis, scope_levels
 
+from ..errors import InvalidValueError
+
 __all__ = [
     "Design",
     "Hypothesis",
@@ -1210,7 +1212,7 @@ def select(scores: Sequence[HypothesisScore], *, max_alternatives: int = 4) -> d
     """
     scores = [s for s in scores if np.isfinite(s.cv_rmse_m)]
     if not scores:
-        raise ValueError("no hypothesis could be scored")
+        raise InvalidValueError("no hypothesis could be scored")
     best = min(scores, key=lambda s: s.score_m)
     floor = TIE_SHARE * best.score_m**2
     ties = []

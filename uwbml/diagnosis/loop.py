@@ -43,6 +43,7 @@ from sklearn.model_selection import GroupKFold
 from uwbml.io.derived import range_error_m
 from uwbml.rng import RNGLike, as_generator
 
+from ..errors import InvalidValueError
 from .attribution import attribute, rival_evidence, structure_candidates
 from .hypotheses import (
     BACKFIT_FULL_PASSES,
@@ -368,16 +369,16 @@ def diagnose(
         constant, or fewer than 2 CV groups.
     """
     if max_steps < 0:
-        raise ValueError(f"max_steps must be >= 0, got {max_steps}")
+        raise InvalidValueError(f"max_steps must be >= 0, got {max_steps}")
     if "measured_distance_m" not in df.columns:
-        raise ValueError("diagnose needs a measured_distance_m column (data contract)")
+        raise InvalidValueError("diagnose needs a measured_distance_m column (data contract)")
     model = RangeModel() if model is None else model
     gen = as_generator(rng)
     y_all = range_error_m(df)
     ok = np.isfinite(y_all)
     excluded = _excluded(df, y_all)
     if not ok.any():
-        raise ValueError(
+        raise InvalidValueError(
             f"no row has both a measurement and ground truth ({len(df)} rows, "
             f"excluded: {excluded['reasons']}); fill true_distance_m or anchor/tag positions"
         )
@@ -386,14 +387,14 @@ def diagnose(
     n = len(work)
     cands, _ = candidate_covariates(_with(work, range_error_m=y_geom))
     if cands.shape[1] == 0:
-        raise ValueError(
+        raise InvalidValueError(
             f"every covariate is constant over the {n} rows with ground truth: nothing can "
             "explain the residual (need varying anchors, tags, sessions, geometry, power or time)"
         )
     try:
         codes, how = cv_groups(work, groups)
     except ValueError as exc:
-        raise ValueError(f"diagnose cannot hold anything out: {exc}") from None
+        raise InvalidValueError(f"diagnose cannot hold anything out: {exc}") from None
     # the structure search and every fit use the same groups
     gcol = "_uwbml_cv_group"
     work = _with(work, **{gcol: codes})

@@ -47,6 +47,7 @@ from uwbml.io.derived import derived_columns
 from uwbml.sim.effects import apply_effects, build_effects
 from uwbml.sim.links import LinkBatch
 
+from ..errors import InvalidValueError
 from .structure import _expand_diag, _is_scalar_column
 
 __all__ = ["RangeModel", "load_range_model", "model_covariates", "predict_offsets", "resimulate"]
@@ -218,7 +219,7 @@ def _model_offsets(model: RangeModel, df: pd.DataFrame, covariates, simulated, r
         return sim_off, notes
     cov = model_covariates(df) if covariates is None else covariates
     if len(cov) != n:
-        raise ValueError(f"covariates have {len(cov)} rows, the frame {n}")
+        raise InvalidValueError(f"covariates have {len(cov)} rows, the frame {n}")
     effects = build_effects(list(model.effects))
     dev_col = df["device"].astype(str).to_numpy() if "device" in df.columns else np.full(n, model.device or FALLBACK_DEVICE)
     out = np.zeros(n)

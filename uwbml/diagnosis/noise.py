@@ -34,6 +34,8 @@ import pandas as pd
 
 from uwbml.io.derived import derived_columns
 
+from ..errors import InvalidValueError
+
 __all__ = ["noise_floor", "link_keys", "MAX_GAP_FACTOR", "MIN_PAIRS"]
 
 #: pairs further apart than this many median sampling intervals of their link are skipped
@@ -72,7 +74,7 @@ def noise_floor(df: pd.DataFrame, residual: np.ndarray | None = None) -> dict[st
     """
     e = derived_columns(df)["range_error_m"].to_numpy(float) if residual is None else np.asarray(residual, float)
     if e.shape != (len(df),):
-        raise ValueError(f"residual has shape {e.shape}, the frame {len(df)} rows")
+        raise InvalidValueError(f"residual has shape {e.shape}, the frame {len(df)} rows")
     link = link_keys(df)
     t = None
     for col in ("time_s", "epoch"):

@@ -92,6 +92,7 @@ import pandas as pd
 
 from uwbml.rng import child_seed
 
+from ..errors import InvalidValueError
 from .open_world_layout import (
     Layout,
     diag_values,
@@ -178,13 +179,13 @@ class TruthComponent:
             p for p in self.accept if len(p) != 2 or p[0] not in MECHANISMS or p[1] not in SCOPES
         ]
         if not self.accept or bad:
-            raise ValueError(
+            raise InvalidValueError(
                 f"accept must be a non-empty tuple of (mechanism, scope) pairs from the report "
                 f"contract; got {self.accept!r} (mechanisms: {sorted(MECHANISMS)}, scopes: "
                 f"{sorted(SCOPES)})"
             )
         if self.explained not in _EXPLAINED:
-            raise ValueError(
+            raise InvalidValueError(
                 f"explained must be 'library' or 'unexplained', got {self.explained!r}"
             )
 
@@ -233,7 +234,7 @@ def _to_rms(shape: np.ndarray, rms_m: float, where: np.ndarray | None = None) ->
     """``shape`` scaled so that its RMS over the rows ``where`` (default all) is ``rms_m``."""
     ref = _rms(shape if where is None else shape[where])
     if ref == 0.0:
-        raise ValueError("an effect shape is zero on every row it should act on")
+        raise InvalidValueError("an effect shape is zero on every row it should act on")
     return shape * (rms_m / ref)
 
 
@@ -555,7 +556,7 @@ def make_case(name: str, seed: int) -> OpenWorldCase:
         Unknown family (the message lists them).
     """
     if name not in FAMILIES:
-        raise ValueError(f"unknown open-world family {name!r}; choose one of {', '.join(FAMILIES)}")
+        raise InvalidValueError(f"unknown open-world family {name!r}; choose one of {', '.join(FAMILIES)}")
     return FAMILIES[name](int(seed))
 
 

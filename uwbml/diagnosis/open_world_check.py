@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InvalidValueError
 from .open_world import OpenWorldCase, TruthComponent
 
 __all__ = ["check_case", "summarize_steps"]
@@ -112,7 +113,7 @@ def check_case(
     """
     ref = case.noise_m if np.isfinite(case.noise_m) else reference_m
     if ref is None or not np.isfinite(ref) or ref <= 0:
-        raise ValueError(
+        raise InvalidValueError(
             f"{case.name}: no reference RMSE; noise_m is {case.noise_m} so pass reference_m "
             "(the loop's final RMSE on the clean frame, real_frame())"
         )

@@ -19,6 +19,7 @@ import pandas as pd
 
 from uwbml.paths import data_root
 
+from ..errors import InvalidValueError
 from .open_world import (
     _DRIFT_ACCEPT,
     _STEP_ACCEPT,
@@ -75,11 +76,11 @@ def _load_real(dataset: str, root: str) -> pd.DataFrame | None:
 
 def _check_real(dataset: str, effect: str | None = None) -> None:
     if dataset not in _REAL_DATASETS:
-        raise ValueError(
+        raise InvalidValueError(
             f"unknown real dataset {dataset!r}; choose one of {', '.join(_REAL_DATASETS)}"
         )
     if effect is not None and effect not in _REAL_EFFECTS:
-        raise ValueError(
+        raise InvalidValueError(
             f"unknown injected effect {effect!r}; choose one of {', '.join(_REAL_EFFECTS)}"
         )
 

@@ -31,6 +31,8 @@ from sklearn.model_selection import GroupKFold
 from uwbml.io.derived import DERIVED_COLUMNS, derived_columns
 from uwbml.rng import RNGLike, as_generator
 
+from ..errors import InvalidValueError
+
 __all__ = ["candidate_covariates", "cv_groups", "rank_covariates", "rank_structure", "MAX_BINS", "SHRINK_ROWS",
            "STRUCTURE_COLUMNS"]
 
@@ -273,7 +275,7 @@ def cv_groups(df: pd.DataFrame, groups: str | None = "session") -> tuple[np.ndar
     if np.unique(codes).size < 2:
         given = "no grouping column" if groups is None else (
             f"groups={groups!r} gives {0 if groups not in df.columns else df[groups].nunique()} value(s)")
-        raise ValueError(
+        raise InvalidValueError(
             f"at least 2 cross-validation groups are needed to hold anything out; {given}, there is one "
             f"session and the {how} fallback gives 1. Add a 'session' column with several recordings, vary "
             "the tag position, or pass groups=COLUMN."
@@ -322,21 +324,21 @@ def _oos_r2(codes_per_fold, y: np.ndarray, folds, order: np.ndarray | None) -> f
 def _prepare_rows(df, residual, groups, n_splits, n_permutations, max_rows, gen):
     """Subsampled rows, residual, group folds and permutations shared by every ranking."""
     if n_splits < 2 or n_permutations < 1 or max_rows < 2:
-        raise ValueError(
+        raise InvalidValueError(
             f"need n_splits >= 2, n_permutations >= 1 and max_rows >= 2; got {n_splits}, {n_permutations}, {max_rows}"
         )
     if residual not in df.columns:
         if residual == "range_error_m" and "measured_distance_m" in df.columns:
             df = df.assign(range_error_m=derived_columns(df)["range_error_m"])
         else:
-            raise ValueError(
+            raise InvalidValueError(
                 f"residual column {residual!r} is not in the frame (columns: {list(df.columns)[:12]}...); "
                 "pass residual= naming the measured-minus-predicted column"
             )
     y_all = pd.to_numeric(df[residual], errors="coerce").to_numpy(float)
     ok = np.isfinite(y_all)
     if not ok.any():
-        raise ValueError(
+        raise InvalidValueError(
             f"residual column {residual!r} is all NaN: no row has ground truth; "
             "fill true_distance_m or tag positions before diagnosing"
         )

@@ -110,6 +110,7 @@ from gymnasium import spaces
 
 from ..channel.pathloss import free_space_path_loss_db, multipath_to_direct_ratio_db
 from ..devices import DeviceProfile, get_device
+from ..errors import InvalidValueError
 from ..localization import DEGENERATE_RTOL, localize
 from ..localization.solve import P4, solve_ranges_one
 from ..localization.subsets import anchor_subsets
@@ -310,76 +311,76 @@ class AnchorSelectionEnv(gym.Env):
         error_white_share: float = 0.0,
     ) -> None:
         if isinstance(n_anchors, bool) or int(n_anchors) != n_anchors or not 4 <= n_anchors <= 16:
-            raise ValueError(f"n_anchors must be an integer in 4..16 (the issue uses 8-16), got {n_anchors!r}")
+            raise InvalidValueError(f"n_anchors must be an integer in 4..16 (the issue uses 8-16), got {n_anchors!r}")
         self.n_anchors = int(n_anchors)
         self.device = get_device(device)
         try:
             self.energy_per_anchor_mj = self.device.energy_per_exchange_j("ss_twr") * 1e3
         except ValueError as exc:
-            raise ValueError(
+            raise InvalidValueError(
                 f"device {self.device.id!r} cannot be used: {exc}; pick a device with published "
                 "TX/RX power (dw1000, 3db)"
             ) from exc
         if mode not in ("empirical", "cir"):
-            raise ValueError(f"mode must be 'empirical' (fast) or 'cir' (simulated CIRs), got {mode!r}")
+            raise InvalidValueError(f"mode must be 'empirical' (fast) or 'cir' (simulated CIRs), got {mode!r}")
         self.mode = mode
         if k is not None and (isinstance(k, bool) or int(k) != k or not 1 <= k <= self.n_anchors):
-            raise ValueError(f"k must be None or an integer in 1..n_anchors={self.n_anchors}, got {k!r}")
+            raise InvalidValueError(f"k must be None or an integer in 1..n_anchors={self.n_anchors}, got {k!r}")
         self.k = None if k is None else int(k)
         if not (np.isfinite(lam) and lam >= 0):
-            raise ValueError(f"lam must be a finite number >= 0 (reward weight per mJ), got {lam!r}")
+            raise InvalidValueError(f"lam must be a finite number >= 0 (reward weight per mJ), got {lam!r}")
         self.lam = float(lam)
         if isinstance(episode_steps, bool) or int(episode_steps) != episode_steps or episode_steps < 1:
-            raise ValueError(f"episode_steps must be a positive integer, got {episode_steps!r}")
+            raise InvalidValueError(f"episode_steps must be a positive integer, got {episode_steps!r}")
         self.episode_steps = int(episode_steps)
         if not (
             isinstance(floor_plan, FloorPlan)
             or floor_plan in ("random", "train", "eval")
             or (isinstance(floor_plan, (int, np.integer)) and not isinstance(floor_plan, bool))
         ):
-            raise ValueError(
+            raise InvalidValueError(
                 f"floor_plan must be 'random', 'train', 'eval', an int seed or a FloorPlan, got {floor_plan!r}"
             )
         if isinstance(floor_plan, FloorPlan) and floor_plan.n_anchors != self.n_anchors:
-            raise ValueError(
+            raise InvalidValueError(
                 f"floor_plan has {floor_plan.n_anchors} anchors but n_anchors={self.n_anchors}; make them agree"
             )
         self.floor_plan = floor_plan
         if predictor is not None:
             if mode != "cir":
-                raise ValueError(
+                raise InvalidValueError(
                     "predictor needs CIRs: use mode='cir' with a predictor (empirical mode uses the NLOS proxy)"
                 )
             if not hasattr(predictor, "correct"):
                 raise TypeError(f"predictor must be a uwbml Predictor (with .correct), got {type(predictor).__name__}")
         self.predictor = predictor
         if energy_budget_mj is not None and not (np.isfinite(energy_budget_mj) and energy_budget_mj > 0):
-            raise ValueError(f"energy_budget_mj must be None or a positive number of mJ, got {energy_budget_mj!r}")
+            raise InvalidValueError(f"energy_budget_mj must be None or a positive number of mJ, got {energy_budget_mj!r}")
         self.energy_budget_mj = None if energy_budget_mj is None else float(energy_budget_mj)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+            raise InvalidValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
         lo, hi = (int(v) for v in n_people)
         if not 0 <= lo <= hi <= 20:
-            raise ValueError(f"n_people must be (low, high) with 0 <= low <= high <= 20, got {n_people!r}")
+            raise InvalidValueError(f"n_people must be (low, high) with 0 <= low <= high <= 20, got {n_people!r}")
         self.n_people = (lo, hi)
         self.n_rooms = n_rooms
         self.carrier_body = bool(carrier_body)
         if not (np.isfinite(rate_hz) and rate_hz > 0):
-            raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
+            raise InvalidValueError(f"rate_hz must be > 0, got {rate_hz!r}")
         self.rate_hz = float(rate_hz)
         self.tag_height_m = float(tag_height_m)
         if empirical_family not in ("burr", "lognormal"):
-            raise ValueError(f"empirical_family must be 'burr' or 'lognormal', got {empirical_family!r}")
+            raise InvalidValueError(f"empirical_family must be 'burr' or 'lognormal', got {empirical_family!r}")
         self.empirical_family = empirical_family
         if error_correlation_m is not None:
             if mode != "empirical":
-                raise ValueError("error_correlation_m applies to mode='empirical' only (cir mode simulates each epoch)")
+                raise InvalidValueError("error_correlation_m applies to mode='empirical' only (cir mode simulates each epoch)")
             if isinstance(error_correlation_m, bool) or not (
                 isinstance(error_correlation_m, (int, float, np.integer, np.floating))
                 and error_correlation_m > 0
             ):
-                raise ValueError(
+                raise InvalidValueError(
                     f"error_correlation_m must be None or a decorrelation distance > 0 m (inf allowed), "
                     f"got {error_correlation_m!r}"
                 )
@@ -388,9 +389,9 @@ class AnchorSelectionEnv(gym.Env):
         if isinstance(error_white_share, bool) or not (
             isinstance(error_white_share, (int, float, np.integer, np.floating)) and 0.0 <= error_white_share < 1.0
         ):
-            raise ValueError(f"error_white_share must be a share in [0, 1), got {error_white_share!r}")
+            raise InvalidValueError(f"error_white_share must be a share in [0, 1), got {error_white_share!r}")
         if error_white_share > 0.0 and error_correlation_m is None:
-            raise ValueError("error_white_share needs error_correlation_m (with independent errors every epoch is white)")
+            raise InvalidValueError("error_white_share needs error_correlation_m (with independent errors every epoch is white)")
         self.error_white_share = float(error_white_share)
         self.min_anchors = _DIM + 1
 
@@ -438,7 +439,7 @@ class AnchorSelectionEnv(gym.Env):
                 lo, hi = FLOOR_PLAN_SEEDS["eval" if self.floor_plan == "eval" else "train"]
                 seed = int(self.np_random.integers(lo, hi))
         elif isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ValueError(f"options['floor_plan_seed'] must be a non-negative int, got {seed!r}")
+            raise InvalidValueError(f"options['floor_plan_seed'] must be a non-negative int, got {seed!r}")
         if self._plan is not None and self._plan.seed == int(seed) and self._plan.n_anchors == self.n_anchors:
             return self._plan
         return floor_plan_from_seed(int(seed), self.n_anchors, self.n_rooms)
@@ -448,10 +449,10 @@ class AnchorSelectionEnv(gym.Env):
         options = dict(options or {})
         unknown = set(options) - {"floor_plan_seed", "oracle"}
         if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; known: 'floor_plan_seed', 'oracle'")
+            raise InvalidValueError(f"unknown reset options {sorted(unknown)}; known: 'floor_plan_seed', 'oracle'")
         self._oracle = bool(options.get("oracle", False))
         if self._oracle and self.n_anchors > _MAX_ORACLE_ANCHORS:
-            raise ValueError(f"options['oracle'] enumerates subsets: needs n_anchors <= {_MAX_ORACLE_ANCHORS}")
+            raise InvalidValueError(f"options['oracle'] enumerates subsets: needs n_anchors <= {_MAX_ORACLE_ANCHORS}")
         rng = self.np_random
         plan = self._plan_for_episode(options)
         self._plan = plan
@@ -593,12 +594,12 @@ class AnchorSelectionEnv(gym.Env):
         """
         a = np.asarray(action)
         if a.shape != (self.n_anchors,):
-            raise ValueError(
+            raise InvalidValueError(
                 f"action must have shape ({self.n_anchors},) (MultiBinary(N): 1 = range with that anchor), "
                 f"got shape {a.shape}"
             )
         if a.dtype != bool and not np.all((a == 0) | (a == 1)):
-            raise ValueError(f"action values must be 0 or 1, got {np.unique(a).tolist()}")
+            raise InvalidValueError(f"action values must be 0 or 1, got {np.unique(a).tolist()}")
         sel = a.astype(bool)
         if self.k is None or int(sel.sum()) == self.k:
             return sel
@@ -719,17 +720,17 @@ class AnchorSelectionEnv(gym.Env):
         if s.ndim == 1:
             s = s[None]
         if s.ndim != 2 or s.shape[1] != self.n_anchors:
-            raise ValueError(f"subsets must have shape (S, {self.n_anchors}), got {np.shape(subsets)}")
+            raise InvalidValueError(f"subsets must have shape (S, {self.n_anchors}), got {np.shape(subsets)}")
         if s.dtype != bool:
             if not np.all((s == 0) | (s == 1)):
-                raise ValueError("subsets must be boolean (or 0/1)")
+                raise InvalidValueError("subsets must be boolean (or 0/1)")
             s = s.astype(bool)
         if errors_m is None:
             ranges = self._measurement(self._t)[0]
         else:
             e = np.asarray(errors_m, dtype=float)
             if e.shape != (self.n_anchors,):
-                raise ValueError(f"errors_m must have shape ({self.n_anchors},), got {e.shape}")
+                raise InvalidValueError(f"errors_m must have shape ({self.n_anchors},), got {e.shape}")
             true_d = np.linalg.norm(self._plan.anchor_positions_m - self._true[self._t], axis=1)
             ranges = np.maximum(true_d + e, 0.0)
         if len(s) == 0:
@@ -765,7 +766,7 @@ class AnchorSelectionEnv(gym.Env):
         Enumerates every subset of at least D + 1 anchors (exactly ``k`` with ``k`` set).
         """
         if self.n_anchors > _MAX_ORACLE_ANCHORS:
-            raise ValueError(f"best_subset enumerates subsets: needs n_anchors <= {_MAX_ORACLE_ANCHORS}")
+            raise InvalidValueError(f"best_subset enumerates subsets: needs n_anchors <= {_MAX_ORACLE_ANCHORS}")
         cand = anchor_subsets(self.n_anchors, min(self.min_anchors, self.n_anchors))
         if self.k is not None:
             cand = anchor_subsets(self.n_anchors, self.k)

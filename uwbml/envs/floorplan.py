@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InvalidValueError
 from ..rng import RNGLike, as_generator
 from ..sim.geometry import cylinder_chords, wall_crossings
 from ..sim.scene import MATERIAL_PRIORITY, Anchor, Person, Scene, TagPoints, Wall
@@ -224,13 +225,13 @@ def random_floor_plan(
     gen = as_generator(rng)
     n_anchors = int(n_anchors)
     if n_anchors < 4:
-        raise ValueError(f"n_anchors must be >= 4 for a 3-D fix, got {n_anchors}")
+        raise InvalidValueError(f"n_anchors must be >= 4 for a 3-D fix, got {n_anchors}")
     if n_rooms is None:
         n_rooms = int(gen.integers(2, 7))
     if not 1 <= int(n_rooms) <= 8:
-        raise ValueError(f"n_rooms must be in 1..8, got {n_rooms}")
+        raise InvalidValueError(f"n_rooms must be in 1..8, got {n_rooms}")
     if not 0.0 <= p_concrete <= 1.0:
-        raise ValueError(f"p_concrete must be in [0, 1], got {p_concrete}")
+        raise InvalidValueError(f"p_concrete must be in [0, 1], got {p_concrete}")
     n_rooms = int(n_rooms)
     n_rows = 1 if n_rooms <= 3 else 2
     n_cols = int(np.ceil(n_rooms / n_rows))

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InvalidValueError
 from .observation import (
     DEFAULT_K,
     Policy,
@@ -259,9 +260,9 @@ class ImitationPolicy(Policy):
         x = np.asarray(x, dtype=float)
         y = np.asarray(y).astype(int)
         if x.ndim != 2 or y.shape != (x.shape[0],):
-            raise ValueError(f"x must be (M, P) and y (M,), got {x.shape} and {y.shape}")
+            raise InvalidValueError(f"x must be (M, P) and y (M,), got {x.shape} and {y.shape}")
         if np.unique(y).size < 2:
-            raise ValueError("y holds a single class; collect more epochs (the oracle always or never picks every anchor)")
+            raise InvalidValueError("y holds a single class; collect more epochs (the oracle always or never picks every anchor)")
         self.model_ = HistGradientBoostingClassifier(
             max_iter=self.max_iter,
             learning_rate=self.learning_rate,
@@ -281,10 +282,10 @@ class ImitationPolicy(Policy):
         (``act`` does), and :meth:`reset` at the start of every episode.
         """
         if not hasattr(self, "model_"):
-            raise ValueError("ImitationPolicy is not fitted; call fit() or load() first")
+            raise InvalidValueError("ImitationPolicy is not fitted; call fit() or load() first")
         x = design_matrix(obs, info, env, self._tracker)
         if x.shape[1] != self.n_features_in_:
-            raise ValueError(
+            raise InvalidValueError(
                 f"design matrix has {x.shape[1]} columns, the model was fitted on {self.n_features_in_}; "
                 "was it trained on an environment with other features or N?"
             )
@@ -453,7 +454,7 @@ class LearnedInitiatorPolicy(Policy):
 
         y = np.asarray(y).astype(int)
         if np.unique(y).size < 2:
-            raise ValueError("y holds a single class; train on episodes with and without obstructed initiators")
+            raise InvalidValueError("y holds a single class; train on episodes with and without obstructed initiators")
         self.model_ = HistGradientBoostingClassifier(
             max_iter=self.max_iter, random_state=self.random_state
         ).fit(np.asarray(x, float), y)
@@ -462,7 +463,7 @@ class LearnedInitiatorPolicy(Policy):
 
     def act(self, obs, info, env):
         if not hasattr(self, "model_"):
-            raise ValueError("LearnedInitiatorPolicy is not fitted; call fit() or load() first")
+            raise InvalidValueError("LearnedInitiatorPolicy is not fitted; call fit() or load() first")
         e = env.unwrapped
         x, initiated = tdoa_design_matrix(obs, env)
         p = np.where(initiated, self.model_.predict_proba(x)[:, 1], 0.0)

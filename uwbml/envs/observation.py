@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InvalidValueError
+
 __all__ = [
     "DEFAULT_K",
     "Policy",
@@ -82,7 +84,7 @@ def top_k_mask(scores: np.ndarray, k: int) -> np.ndarray:
     scores = np.asarray(scores, dtype=float)
     n = scores.shape[-1]
     if not 0 <= k <= n:
-        raise ValueError(f"k must be in [0, N={n}], got {k}")
+        raise InvalidValueError(f"k must be in [0, N={n}], got {k}")
     s = np.where(np.isfinite(scores), scores, -np.inf)
     # stable descending order: lower index first among equal scores
     order = np.argsort(-s, axis=-1, kind="stable")[..., :k]
@@ -110,7 +112,7 @@ def anchor_features(obs: np.ndarray, env) -> dict[str, np.ndarray]:
     n, f = n_anchors(env), len(names)
     obs = np.asarray(obs, dtype=float).ravel()
     if obs.size < n * f:
-        raise ValueError(
+        raise InvalidValueError(
             f"observation has {obs.size} values, fewer than N * F = {n} * {f}; "
             "is this an AnchorSelection-v0 observation?"
         )

@@ -37,6 +37,7 @@ from math import comb
 
 import numpy as np
 
+from ..errors import InvalidValueError
 from ..localization.smallmat import sym_trace_inv
 from ..rng import RNGLike, as_generator
 from .observation import (
@@ -116,9 +117,9 @@ def greedy_gdop_sequence(
         a, p = a[None], p[None]
     b, n, d = a.shape
     if p.shape != (b, d):
-        raise ValueError(f"position_m must have shape ({d},) or ({b}, {d}), got {np.shape(position_m)}")
+        raise InvalidValueError(f"position_m must have shape ({d},) or ({b}, {d}), got {np.shape(position_m)}")
     if not 1 <= k <= n:
-        raise ValueError(f"k must be in [1, N={n}], got {k}")
+        raise InvalidValueError(f"k must be in [1, N={n}], got {k}")
     ok = np.ones((b, n), bool) if allowed is None else np.broadcast_to(np.asarray(allowed, bool), (b, n))
     diff = a - p[:, None, :]
     u = diff / np.maximum(np.linalg.norm(diff, axis=-1, keepdims=True), 1e-9)
@@ -271,7 +272,7 @@ def candidate_subsets(n_anchors: int, k: int | None, min_size: int = 3) -> np.nd
     else:
         s = sum(comb(n, m) for m in range(int(min_size), n + 1))
     if s > MAX_ORACLE_SUBSETS:
-        raise ValueError(
+        raise InvalidValueError(
             f"the hindsight oracle would enumerate {s} subsets for N={n}, k={k}; at most "
             f"{MAX_ORACLE_SUBSETS} are supported (N <= 12 free-size, or an exactly-K with small C(N, K))"
         )
@@ -361,7 +362,7 @@ class TdoaScheme(Policy):
 
     def __init__(self, scheme: str, initiator: int = 0):
         if scheme not in self.SCHEMES:
-            raise ValueError(f"scheme must be one of {self.SCHEMES}, got {scheme!r}")
+            raise InvalidValueError(f"scheme must be one of {self.SCHEMES}, got {scheme!r}")
         self.name = scheme
         self.scheme = scheme
         self.initiator = int(initiator)

@@ -6,6 +6,7 @@ the baselines): no import cycle.
 
 from __future__ import annotations
 
+from ..errors import InvalidValueError
 from .imitation import ImitationPolicy
 from .observation import Policy
 from .policies import (
@@ -41,5 +42,5 @@ def make_policy(name: str, env_kind: str = "anchor", **kwargs) -> Policy:
     """Policy by its report name (``env_kind``: ``"anchor"`` or ``"tdoa"``)."""
     table = ANCHOR_POLICIES if env_kind == "anchor" else TDOA_POLICIES
     if name not in table:
-        raise ValueError(f"unknown {env_kind} policy {name!r}; choose from {sorted(table)}")
+        raise InvalidValueError(f"unknown {env_kind} policy {name!r}; choose from {sorted(table)}")
     return table[name](**kwargs)

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InvalidValueError
 from ..localization.smallmat import sym_trace_inv
 from .observation import Policy, anchor_features, last_fix, min_anchors, n_anchors, resolve_k
 from .policies import (
@@ -142,7 +143,7 @@ class SubsetValuePolicy(Policy):
 
         x = np.asarray(x, float)
         if x.ndim != 2 or x.shape[1] != len(SUBSET_FEATURES):
-            raise ValueError(f"x must have shape (M, {len(SUBSET_FEATURES)}), got {x.shape}")
+            raise InvalidValueError(f"x must have shape (M, {len(SUBSET_FEATURES)}), got {x.shape}")
         self.model_ = HistGradientBoostingRegressor(
             max_iter=self.max_iter, learning_rate=self.learning_rate, early_stopping=True,
             validation_fraction=0.15, n_iter_no_change=15, random_state=self.random_state,
@@ -152,7 +153,7 @@ class SubsetValuePolicy(Policy):
     def predicted_reward(self, obs, info, env) -> tuple[np.ndarray, np.ndarray]:
         """``(candidates (C, N), predicted reward (C,))``."""
         if not hasattr(self, "model_"):
-            raise ValueError("SubsetValuePolicy is not fitted; call fit() or load() first")
+            raise InvalidValueError("SubsetValuePolicy is not fitted; call fit() or load() first")
         cand = candidate_family(obs, info, env)
         err = self.model_.predict(subset_features(obs, info, env, cand))
         lam = float(env.unwrapped.lam if self.lam is None else self.lam)

@@ -31,6 +31,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from ..errors import InvalidValueError
 from ..localization.solve import P6_LM, TdoaResiduals, solve
 from ..rng import RNGLike, as_generator
 
@@ -105,7 +106,7 @@ def slot_duration_s(k) -> np.ndarray:
     """
     k = np.asarray(k)
     if np.any(k < 0):
-        raise ValueError(f"number of responses k must be >= 0, got {k}")
+        raise InvalidValueError(f"number of responses k must be >= 0, got {k}")
     return (
         T_GUARD_S
         + T_REQ_SUBSLOT_S
@@ -125,7 +126,7 @@ def reply_delay_s(response_index) -> np.ndarray:
     """
     k = np.asarray(response_index)
     if np.any(k < 1):
-        raise ValueError(f"response_index is 1-based, got {k}")
+        raise InvalidValueError(f"response_index is 1-based, got {k}")
     return T_REQ_SUBSLOT_S + T_REQ_PROCESS_S + (k - 1) * T_RESP_SUBSLOT_S
 
 
@@ -170,14 +171,14 @@ def table2_noise_model(table: dict[int, tuple[float, float]] | None = None) -> T
     """
     table = dict(TABLE2_TDOA_CM if table is None else table)
     if len(table) != 2:
-        raise ValueError(f"table needs exactly two response indices, got {sorted(table)}")
+        raise InvalidValueError(f"table needs exactly two response indices, got {sorted(table)}")
     (k1, (m1, s1)), (k2, (m2, s2)) = sorted(table.items())
     p1, p2 = C_M_S * reply_delay_s(k1), C_M_S * reply_delay_s(k2)
     s1, s2, m1, m2 = s1 / 100, s2 / 100, m1 / 100, m2 / 100
     cfo_var = (s2**2 - s1**2) / (p2**2 - p1**2)
     ts_var = (s1**2 - cfo_var * p1**2) / 2
     if cfo_var < 0 or ts_var < 0:
-        raise ValueError(f"table {table} is not consistent with sigma growing with the reply delay")
+        raise InvalidValueError(f"table {table} is not consistent with sigma growing with the reply delay")
     cfo_mean = (m2 - m1) / (p2 - p1)
     return TdoaNoiseModel(
         timestamp_sigma_m=float(np.sqrt(ts_var)),
@@ -214,7 +215,7 @@ def default_anchor_layout(n_anchors: int = 10) -> np.ndarray:
         ]
     )
     if not 5 <= int(n_anchors) <= len(layout):
-        raise ValueError(
+        raise InvalidValueError(
             f"n_anchors must be in [5, {len(layout)}] for the default layout, got {n_anchors}; "
             "pass anchor_positions_m for other sizes"
         )
@@ -417,13 +418,13 @@ def baseline_schedule(
     responders : ndarray of int (k,)
     """
     if scheme not in BASELINE_SCHEMES:
-        raise ValueError(f"scheme must be one of {BASELINE_SCHEMES}, got {scheme!r}")
+        raise InvalidValueError(f"scheme must be one of {BASELINE_SCHEMES}, got {scheme!r}")
     n_anchors = int(n_anchors)
     k = n_anchors - 1 if k is None else int(k)
     if not 1 <= k <= n_anchors - 1:
-        raise ValueError(f"k must be in [1, n_anchors - 1 = {n_anchors - 1}], got {k}")
+        raise InvalidValueError(f"k must be in [1, n_anchors - 1 = {n_anchors - 1}], got {k}")
     if not 0 <= initiator < n_anchors:
-        raise ValueError(f"initiator must be in [0, {n_anchors - 1}], got {initiator}")
+        raise InvalidValueError(f"initiator must be in [0, {n_anchors - 1}], got {initiator}")
     fixed_init = scheme.startswith("fi")
     init = int(initiator) if fixed_init else int(slot) % n_anchors
     if scheme.endswith("fr"):
@@ -463,7 +464,7 @@ class TdoaBaseline:
 
     def __init__(self, scheme: str, *, initiator: int = 0):
         if scheme not in BASELINE_SCHEMES:
-            raise ValueError(f"scheme must be one of {BASELINE_SCHEMES}, got {scheme!r}")
+            raise InvalidValueError(f"scheme must be one of {BASELINE_SCHEMES}, got {scheme!r}")
         self.name = scheme
         self.initiator = int(initiator)
 
@@ -579,38 +580,38 @@ class TdoaSchedulingEnv(gym.Env):
         else:
             anchors = np.asarray(anchor_positions_m, dtype=float)
             if anchors.ndim != 2 or anchors.shape != (int(n_anchors), 3):
-                raise ValueError(
+                raise InvalidValueError(
                     f"anchor_positions_m must have shape (n_anchors, 3) = ({n_anchors}, 3), got {anchors.shape}"
                 )
             if int(n_anchors) < 5:
-                raise ValueError(f"n_anchors must be >= 5 for 3-D TDOA, got {n_anchors}")
+                raise InvalidValueError(f"n_anchors must be >= 5 for 3-D TDOA, got {n_anchors}")
         self.n_anchors = n = int(n_anchors)
         self.k = n - 1 if k is None else int(k)
         if not 1 <= self.k <= n - 1:
-            raise ValueError(f"k must be in [1, n_anchors - 1 = {n - 1}], got {k}")
+            raise InvalidValueError(f"k must be in [1, n_anchors - 1 = {n - 1}], got {k}")
         obst = np.asarray(obstructed, dtype=np.intp).reshape(-1)
         if obst.size and (obst.min() < 0 or obst.max() >= n):
-            raise ValueError(
+            raise InvalidValueError(
                 f"obstructed anchors must be indices in [0, {n - 1}], got {list(obst)}"
             )
         self.obstructed = np.zeros(n, dtype=bool)
         self.obstructed[obst] = True
         for name, val in (("delta_m", delta_m), ("delta_spread_m", delta_spread_m), ("lam", lam)):
             if not (np.isfinite(val) and val >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {val}")
+                raise InvalidValueError(f"{name} must be a finite number >= 0, got {val}")
         if action_mode not in ("initiator", "schedule"):
-            raise ValueError(f"action_mode must be 'initiator' or 'schedule', got {action_mode!r}")
+            raise InvalidValueError(f"action_mode must be 'initiator' or 'schedule', got {action_mode!r}")
         if responders not in ("rr", "fixed"):
-            raise ValueError(
+            raise InvalidValueError(
                 f"responders must be 'rr' (round robin) or 'fixed', got {responders!r}"
             )
         if int(episode_slots) < 1:
-            raise ValueError(f"episode_slots must be >= 1, got {episode_slots}")
+            raise InvalidValueError(f"episode_slots must be >= 1, got {episode_slots}")
         self.window_slots = int(window_slots)
         if self.window_slots < 1:
-            raise ValueError(f"window_slots must be >= 1, got {window_slots}")
+            raise InvalidValueError(f"window_slots must be >= 1, got {window_slots}")
         if render_mode is not None:
-            raise ValueError(f"render_mode must be None (no rendering), got {render_mode!r}")
+            raise InvalidValueError(f"render_mode must be None (no rendering), got {render_mode!r}")
         self.anchors_m = anchors
         self.delta_m, self.delta_spread_m, self.lam = (
             float(delta_m),
@@ -684,7 +685,7 @@ class TdoaSchedulingEnv(gym.Env):
                 v = a.item()
                 ok = bool(np.isfinite(v)) and float(v) == int(v) and 0 <= int(v) < n
             if not ok:
-                raise ValueError(
+                raise InvalidValueError(
                     f"action must be an initiator index, an integer in [0, {n - 1}], got {action!r}"
                     f" ({type(action).__name__})"
                 )
@@ -701,7 +702,7 @@ class TdoaSchedulingEnv(gym.Env):
             or a.min() < 0
             or a.max() >= n
         ):
-            raise ValueError(
+            raise InvalidValueError(
                 f"schedule action must be {k + 1} integers in [0, {n - 1}] "
                 f"(initiator, then responders), got {action!r}"
             )

@@ -36,6 +36,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..errors import InvalidValueError
+
 __all__ = ["DOMAINS", "HOLDOUT", "Domain", "load_domains", "run_cross_dataset", "run_cross_dataset_seeds"]
 
 #: dataset name -> importer format (uwbml.io.importers.IMPORTERS) of every domain tried
@@ -314,7 +316,7 @@ def run_cross_dataset_seeds(out: str | Path, seeds: list[int], *, root: str | Pa
     if not domains:
         raise FileNotFoundError(f"no dataset of {list(DOMAINS)} could be read: {skipped}")
     if len(set(seeds)) != len(seeds):
-        raise ValueError(f"--seeds {seeds} repeats a seed")
+        raise InvalidValueError(f"--seeds {seeds} repeats a seed")
     reports = []
     for s in seeds:
         _say(f"split seed {s}")

@@ -56,7 +56,7 @@ import pandas as pd
 from pydantic import BaseModel, ConfigDict, Field
 
 from ..config_files import read_yaml_mapping, validate_model
-from ..errors import ConfigError
+from ..errors import ConfigError, InvalidValueError
 from ..rng import child_seed
 from .cross_platform_data import (
     CampaignSpec,
@@ -214,7 +214,7 @@ class CrossPlatformConfig(BaseModel):
             if missing:
                 raise ConfigError(f"quick.{key}.pipelines: {missing} not among the quick run's pipelines {names}")
         if q:
-            raise ValueError(f"unknown quick override(s) {sorted(q)}")
+            raise InvalidValueError(f"unknown quick override(s) {sorted(q)}")
         raw["pipelines"] = [{**p, "params": {**p["params"], **p["quick_params"]}} for p in raw["pipelines"]]
         raw["quick"] = {}
         return CrossPlatformConfig.model_validate(raw)
@@ -225,11 +225,11 @@ def load_cross_platform_config(path: str | Path) -> CrossPlatformConfig:
     cfg = validate_model(CrossPlatformConfig, read_yaml_mapping(path, "cross-platform config"), "cross-platform config", path)
     names = [p.name for p in cfg.pipelines]
     if len(set(names)) != len(names):
-        raise ValueError(f"{path}: pipeline names must be unique, got {names}")
+        raise InvalidValueError(f"{path}: pipeline names must be unique, got {names}")
     for sec in (cfg.sim_to_real.pipelines, cfg.leave_one_environment_out.pipelines, cfg.leave_one_device_out.pipelines):
         unknown = sorted(set(sec or ()) - set(names))
         if unknown:
-            raise ValueError(f"{path}: unknown pipeline(s) {unknown}; defined: {names}")
+            raise InvalidValueError(f"{path}: unknown pipeline(s) {unknown}; defined: {names}")
     return cfg
 
 
@@ -381,7 +381,7 @@ class LinkBudgetFeatures:
         dev = frame["device"].astype(str).to_numpy()
         unknown = sorted(set(dev) - set(self.budget))
         if unknown:
-            raise ValueError(f"link_budget: no LOS calibration for device(s) {unknown}; calibrated: {sorted(self.budget)}")
+            raise InvalidValueError(f"link_budget: no LOS calibration for device(s) {unknown}; calibrated: {sorted(self.budget)}")
         f = self._snr.transform(frame)
         names = list(self._snr.feature_names)
         d = np.maximum(frame["measured_distance_m"].to_numpy(float), 0.1)
@@ -402,7 +402,7 @@ class _Dropped:
         names = list(base.feature_names)
         unknown = sorted(set(drop) - set(names))
         if unknown:
-            raise ValueError(f"drop_features {unknown} not produced by {base.name!r}; it has {names}")
+            raise InvalidValueError(f"drop_features {unknown} not produced by {base.name!r}; it has {names}")
         self.base, self.drop = base, tuple(drop)
         self.keep = [i for i, n in enumerate(names) if n not in drop]
         self.name, self.kind = base.name, getattr(base, "kind", "vector")
@@ -429,7 +429,7 @@ def _make_rep(p: PipelineSpec, budget: dict | None = None):
     rep = make_representation(p.representation, **p.representation_params)
     if p.augment == "link_budget":
         if budget is None:
-            raise ValueError(f"pipeline {p.name!r}: augment link_budget needs a LOS calibration")
+            raise InvalidValueError(f"pipeline {p.name!r}: augment link_budget needs a LOS calibration")
         rep = LinkBudgetFeatures(rep, budget)
     return _Dropped(rep, p.drop_features) if p.drop_features else rep
 
@@ -441,7 +441,7 @@ def _fit_rep(p: PipelineSpec, feats: _Features, fit_frame: pd.DataFrame):
     rep = _make_rep(p, feats.budget)
     if hasattr(rep, "add_calibration"):
         if feats.calibration_frame is None:
-            raise ValueError(f"pipeline {p.name!r}: {p.representation} needs LOS calibration rows")
+            raise InvalidValueError(f"pipeline {p.name!r}: {p.representation} needs LOS calibration rows")
         return rep.fit(fit_frame, calibration_frame=feats.calibration_frame)
     return rep.fit(fit_frame)
 

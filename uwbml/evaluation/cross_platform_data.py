@@ -40,6 +40,7 @@ import numpy as np
 import pandas as pd
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from ..errors import InvalidValueError
 from ..rng import child_seed
 
 __all__ = [
@@ -124,14 +125,14 @@ class CampaignSpec(BaseModel):
     @classmethod
     def _nonempty(cls, v):
         if not v:
-            raise ValueError("must list at least one entry")
+            raise InvalidValueError("must list at least one entry")
         return v
 
     @field_validator("distance_m", "calibration_distance_m")
     @classmethod
     def _range(cls, v):
         if not 0 < v[0] < v[1]:
-            raise ValueError(f"distance range must satisfy 0 < lo < hi, got {v}")
+            raise InvalidValueError(f"distance range must satisfy 0 < lo < hi, got {v}")
         return v
 
     @field_validator("conditions")
@@ -139,7 +140,7 @@ class CampaignSpec(BaseModel):
     def _weights(cls, v):
         w = np.array([x for _, x in v], dtype=float)
         if len(v) == 0 or np.any(w < 0) or w.sum() <= 0:
-            raise ValueError(f"condition weights must be >= 0 and not all zero, got {list(v)}")
+            raise InvalidValueError(f"condition weights must be >= 0 and not all zero, got {list(v)}")
         return v
 
     def fingerprint(self) -> str:
@@ -334,12 +335,12 @@ def location_splits(locations: Sequence[str], n_splits: int, *, n_test: int = 1,
     """
     locs = sorted(set(map(str, locations)))
     if n_test < 1 or n_val < 1:
-        raise ValueError(f"n_test and n_val must be >= 1, got {n_test}, {n_val}")
+        raise InvalidValueError(f"n_test and n_val must be >= 1, got {n_test}, {n_val}")
     if len(locs) < n_test + n_val + 1:
-        raise ValueError(f"{len(locs)} locations cannot hold {n_test} test + {n_val} validation + >= 1 train location; "
+        raise InvalidValueError(f"{len(locs)} locations cannot hold {n_test} test + {n_val} validation + >= 1 train location; "
                          "add locations or lower n_test / n_val")
     if n_splits < 1:
-        raise ValueError(f"n_splits must be >= 1, got {n_splits}")
+        raise InvalidValueError(f"n_splits must be >= 1, got {n_splits}")
     gen = np.random.default_rng(child_seed(seed, "location-splits"))
     perm = list(gen.permutation(locs))
     out = []
@@ -358,10 +359,10 @@ def check_splits(splits: Sequence[LocationSplit]) -> None:
     for s in splits:
         a, b, c = set(s.train), set(s.val), set(s.test)
         if not (a and b and c):
-            raise ValueError(f"split {s.index} has an empty part (train {len(a)}, val {len(b)}, test {len(c)})")
+            raise InvalidValueError(f"split {s.index} has an empty part (train {len(a)}, val {len(b)}, test {len(c)})")
         shared = (a & b) | (a & c) | (b & c)
         if shared:
-            raise ValueError(f"split {s.index} puts location(s) {sorted(shared)} in more than one part")
+            raise InvalidValueError(f"split {s.index} puts location(s) {sorted(shared)} in more than one part")
 
 
 def geometry_signature(frame: pd.DataFrame) -> pd.DataFrame:

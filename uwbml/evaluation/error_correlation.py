@@ -29,6 +29,8 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
+from ..errors import InvalidValueError
+
 __all__ = ["DEFAULT_BINS_M", "normal_scores", "correlation_by_path_length", "fit_exponential_nugget",
            "measure_error_correlation"]
 
@@ -109,7 +111,7 @@ def correlation_by_path_length(frame: pd.DataFrame, *, bins: Sequence[float] = D
         raise DataValidationError(f"correlation_by_path_length needs columns {missing} (moving tag with ground truth)")
     edges = np.asarray(bins, dtype=float)
     if edges.ndim != 1 or edges.size < 2 or np.any(np.diff(edges) <= 0):
-        raise ValueError(f"bins must be increasing edges, got {list(bins)}")
+        raise InvalidValueError(f"bins must be increasing edges, got {list(bins)}")
     nb = edges.size - 1
     sums, counts = np.zeros(nb), np.zeros(nb)
     e_all = frame["measured_distance_m"].to_numpy(float) - frame["true_distance_m"].to_numpy(float)
@@ -159,7 +161,7 @@ def fit_exponential_nugget(centre_m, correlation, pairs, *, min_path_m: float = 
     n = np.asarray(pairs, float)
     use = np.isfinite(r) & (n > 0) & (s >= min_path_m) & (s <= max_path_m)
     if use.sum() < 3:
-        raise ValueError(f"need >= 3 populated bins between {min_path_m} and {max_path_m} m, got {int(use.sum())}")
+        raise InvalidValueError(f"need >= 3 populated bins between {min_path_m} and {max_path_m} m, got {int(use.sum())}")
 
     def model(x, c, log_d):
         return c * np.exp(-x / np.exp(log_d))

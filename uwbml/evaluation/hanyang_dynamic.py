@@ -72,7 +72,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import ConfigError, DataValidationError
+from ..errors import ConfigError, DataValidationError, InvalidValueError
 from ..localization import localize, position_error_bound
 from ..mitigation.nlos import chen_weighted, los_only, p4_mitigation
 from ..paths import data_root
@@ -175,23 +175,23 @@ def form_epochs(
     t = np.asarray(time_s, dtype=float)
     a = np.asarray(anchor_index)
     if t.ndim != 1 or a.shape != t.shape:
-        raise ValueError(
+        raise InvalidValueError(
             f"time_s and anchor_index must be 1-D of equal length, got shapes {t.shape} "
             f"and {a.shape}"
         )
     if not np.all(np.isfinite(t)):
-        raise ValueError("time_s must be finite; drop ranges without a timestamp first")
+        raise InvalidValueError("time_s must be finite; drop ranges without a timestamp first")
     if int(n_anchors) != n_anchors or n_anchors < 1:
-        raise ValueError(f"n_anchors must be a positive integer, got {n_anchors!r}")
+        raise InvalidValueError(f"n_anchors must be a positive integer, got {n_anchors!r}")
     if a.size and (not np.issubdtype(a.dtype, np.integer) or a.min() < 0 or a.max() >= n_anchors):
-        raise ValueError(f"anchor_index must hold integers in 0..{n_anchors - 1}")
+        raise InvalidValueError(f"anchor_index must hold integers in 0..{n_anchors - 1}")
     if not (np.isfinite(max_dt_s) and max_dt_s > 0):
-        raise ValueError(f"max_dt_s must be > 0 seconds, got {max_dt_s!r}")
+        raise InvalidValueError(f"max_dt_s must be > 0 seconds, got {max_dt_s!r}")
     counts = np.bincount(a, minlength=n_anchors)
     if reference is None:
         reference = int(np.argmax(counts))
     if int(reference) != reference or not 0 <= reference < n_anchors:
-        raise ValueError(
+        raise InvalidValueError(
             f"reference must be an anchor index in 0..{n_anchors - 1}, got {reference!r}"
         )
     ref_rows = np.flatnonzero(a == reference)
@@ -263,7 +263,7 @@ def choose_dims(anchors, *, min_height_ratio: float = 0.1) -> int:
     """
     a = np.asarray(anchors, dtype=float)
     if a.ndim != 2 or a.shape[1] != 3 or len(a) < 3:
-        raise ValueError(f"anchors must have shape (N >= 3, 3), got {a.shape}")
+        raise InvalidValueError(f"anchors must have shape (N >= 3, 3), got {a.shape}")
     sv = np.linalg.svd(a - a.mean(axis=0), compute_uv=False)
     return 3 if len(a) >= 4 and sv[-1] >= min_height_ratio * sv[0] else 2
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from ..errors import InvalidValueError
 from ..features.cir import P4_FEATURES, feature_matrix, p4_features
 from ..rng import RNGLike, as_generator
 
@@ -43,7 +44,7 @@ def p4_anchors(n: int, area_m: tuple[float, float] = P4_AREA_M) -> np.ndarray:
     """``n`` anchors spread evenly along the perimeter from the corner (0, 0); for odd
     ``n`` the last one is in the centre (P4 sec. IV).  Shape ``(n, 2)``, metres."""
     if n < 3:
-        raise ValueError(f"P4 layouts need at least 3 anchors, got {n}")
+        raise InvalidValueError(f"P4 layouts need at least 3 anchors, got {n}")
     w, h = area_m
     k = n - (n % 2)
     s = np.arange(k) * (2 * (w + h) / k)
@@ -68,7 +69,7 @@ def p4_grid(spacing_m: float = 0.33, area_m: tuple[float, float] = P4_AREA_M, ma
     ``spacing_m=0.33`` gives 1716 locations (P4: "about 1700"); 0.2 m gives 4356.
     """
     if spacing_m <= 0:
-        raise ValueError(f"grid spacing must be > 0 m, got {spacing_m}")
+        raise InvalidValueError(f"grid spacing must be > 0 m, got {spacing_m}")
     w, h = area_m
     xs = np.arange(margin_m, w - margin_m + 1e-9, spacing_m)
     ys = np.arange(margin_m, h - margin_m + 1e-9, spacing_m)
@@ -193,18 +194,18 @@ def measured_database(df: pd.DataFrame, *, name: str = "measured", nlos_conditio
     need = ["measured_distance_m", "true_distance_m", "condition", "cir_re", "fp_index", "cir_period_ns", "device"]
     missing = [c for c in need if c not in df.columns]
     if missing:
-        raise ValueError(f"measured_database needs columns {missing}")
+        raise InvalidValueError(f"measured_database needs columns {missing}")
     if df["device"].nunique() != 1:
-        raise ValueError(f"measured_database takes one device, got {sorted(df['device'].unique())}")
+        raise InvalidValueError(f"measured_database takes one device, got {sorted(df['device'].unique())}")
     bad = df["cir_re"].isna() | df["fp_index"].isna() | df["true_distance_m"].isna() | df["measured_distance_m"].isna()
     if bad.any():
-        raise ValueError(f"{int(bad.sum())} rows lack a CIR, fp_index or ground truth (first row {int(np.flatnonzero(bad)[0])}); "
+        raise InvalidValueError(f"{int(bad.sum())} rows lack a CIR, fp_index or ground truth (first row {int(np.flatnonzero(bad)[0])}); "
                          "drop them explicitly before building a database")
     cond = df["condition"].astype(str).to_numpy()
     nlos = np.isin(cond, list(nlos_conditions)) if nlos_conditions is not None else cond != "los"
     err = df["measured_distance_m"].to_numpy(float) - df["true_distance_m"].to_numpy(float)
     if (~nlos).sum() == 0 and offset_m is None:
-        raise ValueError("no LOS rows to calibrate the constant offset from; pass offset_m")
+        raise InvalidValueError("no LOS rows to calibrate the constant offset from; pass offset_m")
     off = float(np.median(err[~nlos])) if offset_m is None else float(offset_m)
     err = err - off
     group = df["session"].astype(str).to_numpy() if "session" in df.columns else np.arange(len(df)).astype(str)
@@ -235,7 +236,7 @@ def sample_links(db: MeasurementDatabase, anchors: np.ndarray, tags: np.ndarray,
     np.put_along_axis(nlos, order[:, :k], True, axis=1)
     los_pool, nlos_pool = np.flatnonzero(~db.nlos), np.flatnonzero(db.nlos)
     if (nlos.any() and nlos_pool.size == 0) or los_pool.size == 0:
-        raise ValueError(f"database {db.name!r} has {los_pool.size} LOS and {nlos_pool.size} NLOS rows; both pools are needed")
+        raise InvalidValueError(f"database {db.name!r} has {los_pool.size} LOS and {nlos_pool.size} NLOS rows; both pools are needed")
     idx = np.where(nlos, nlos_pool[gen.integers(0, max(nlos_pool.size, 1), (m, n))] if nlos_pool.size else 0,
                    los_pool[gen.integers(0, los_pool.size, (m, n))])
     true = np.linalg.norm(tags[:, None, :] - anchors[None, :, :], axis=2)

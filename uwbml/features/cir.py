@@ -41,7 +41,7 @@ from typing import Literal
 import numpy as np
 from scipy.ndimage import maximum_filter1d
 
-from ..errors import DataValidationError
+from ..errors import DataValidationError, InvalidValueError
 
 __all__ = [
     "CirKind",
@@ -85,7 +85,7 @@ _CHUNK_ROWS = 2048
 # ---------------------------------------------------------------------------
 def _check_cir(cir, kind: str) -> np.ndarray:
     if kind not in ("amplitude", "energy"):
-        raise ValueError(
+        raise InvalidValueError(
             f"kind must be 'amplitude' (power = |cir|**2) or 'energy' (samples are energies); got {kind!r}"
         )
     arr = np.asarray(cir)
@@ -117,7 +117,7 @@ def _check_cir(cir, kind: str) -> np.ndarray:
 def _check_period(period_ns) -> float:
     p = float(period_ns)
     if not np.isfinite(p) or p <= 0:
-        raise ValueError(f"period_ns must be a positive CIR sample period in ns; got {period_ns!r}")
+        raise InvalidValueError(f"period_ns must be a positive CIR sample period in ns; got {period_ns!r}")
     return p
 
 
@@ -138,7 +138,7 @@ def _check_toa(toa_index, n: int, taps: int) -> np.ndarray:
 
 def _separation_samples(min_separation_ns: float, period_ns: float) -> int:
     if not np.isfinite(min_separation_ns) or min_separation_ns < 0:
-        raise ValueError(f"min_separation_ns must be >= 0 ns; got {min_separation_ns!r}")
+        raise InvalidValueError(f"min_separation_ns must be >= 0 ns; got {min_separation_ns!r}")
     # ceil as in scipy.signal.find_peaks(distance=...); the 1e-9 guards 2.0/0.5 -> 4.000000001
     return max(1, int(np.ceil(min_separation_ns / period_ns - 1e-9)))
 
@@ -273,7 +273,7 @@ def significant_peaks(
     arr = _check_cir(cir, kind)
     period = _check_period(period_ns)
     if not 0 <= rel_height < 1:
-        raise ValueError(
+        raise InvalidValueError(
             f"rel_height must be in [0, 1) (fraction of the maximum); got {rel_height!r}"
         )
     distance = _separation_samples(min_separation_ns, period)
@@ -372,7 +372,7 @@ def cir_statistics(
     n, taps = arr.shape
     toa = _check_toa(toa_index, n, taps)
     if not 0 <= rel_height < 1:
-        raise ValueError(
+        raise InvalidValueError(
             f"rel_height must be in [0, 1) (fraction of the maximum); got {rel_height!r}"
         )
     distance = _separation_samples(min_separation_ns, period)
@@ -457,13 +457,13 @@ def p4_features(
     n, taps = arr.shape
     toa = _check_toa(toa_index, n, taps)
     if int(first_path_samples) != first_path_samples or first_path_samples < 1:
-        raise ValueError(
+        raise InvalidValueError(
             f"first_path_samples must be a positive integer; got {first_path_samples!r}"
         )
     if not 0 < rise_fraction <= 1:
-        raise ValueError(f"rise_fraction must be in (0, 1]; got {rise_fraction!r}")
+        raise InvalidValueError(f"rise_fraction must be in (0, 1]; got {rise_fraction!r}")
     if not 0 <= rel_height < 1:
-        raise ValueError(
+        raise InvalidValueError(
             f"rel_height must be in [0, 1) (fraction of the maximum); got {rel_height!r}"
         )
     distance = _separation_samples(min_separation_ns, period)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from ..errors import InvalidValueError
 from .cir import significant_peaks
 from .cir_receiver import CIR_RECEIVER_FEATURES, SATURATION_LEVEL, receiver_features
 
@@ -50,16 +51,16 @@ def check_cir_frame(frame: pd.DataFrame) -> None:
         raise TypeError(f"frame must be a pandas DataFrame of data-contract rows; got {type(frame).__name__}")
     missing = [c for c in _CIR_COLUMNS if c not in frame.columns]
     if missing:
-        raise ValueError(
+        raise InvalidValueError(
             f"frame has no CIRs: column(s) {missing} missing; CIR-level diagnosis needs the data-contract "
             "columns cir_re (and cir_im for complex CIRs), cir_period_ns and fp_index (simulate with "
             "store_cir=True or import a dataset that records CIRs)"
         )
     if len(frame) == 0:
-        raise ValueError("frame is empty: CIR-level diagnosis needs at least one row")
+        raise InvalidValueError("frame is empty: CIR-level diagnosis needs at least one row")
     if frame["cir_re"].isna().any():
         bad = int(np.flatnonzero(frame["cir_re"].isna().to_numpy())[0])
-        raise ValueError(f"frame column cir_re is null in row {bad} (0-based); drop rows without CIRs first")
+        raise InvalidValueError(f"frame column cir_re is null in row {bad} (0-based); drop rows without CIRs first")
 
 
 def _stack(values: np.ndarray) -> np.ndarray:
@@ -108,7 +109,7 @@ def diag_values(frame: pd.DataFrame, key: str) -> np.ndarray:
         if arr is None:
             arr = pa.array(frame["diag"].tolist(), type=pa.map_(pa.string(), pa.float64()))
     except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError) as exc:
-        raise ValueError(f"frame column diag is not a map of diagnostic name -> number: {exc}") from exc
+        raise InvalidValueError(f"frame column diag is not a map of diagnostic name -> number: {exc}") from exc
     return pc.map_lookup(arr, pa.scalar(key, pa.string()), "first").to_numpy(zero_copy_only=False).astype(float)
 
 

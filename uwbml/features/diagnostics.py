@@ -42,7 +42,7 @@ from typing import ClassVar
 import numpy as np
 import pandas as pd
 
-from ..errors import DataValidationError
+from ..errors import DataValidationError, InvalidValueError
 from . import representation as _rep
 
 __all__ = ["DIAGNOSTIC_FEATURES", "REGISTER_ALIASES", "DiagnosticFeatures", "register_values"]
@@ -255,7 +255,7 @@ def _compute(reg: dict[str, np.ndarray], name: str) -> np.ndarray:
         return _db20(reg["max_noise"] / reg["noise_std"])
     if name == "cir_power_db":
         return 0.5 * _db20(reg["cir_power"] / reg["rxpacc"] ** 2)
-    raise ValueError(f"unknown diagnostic feature {name!r}; known: {', '.join(DIAGNOSTIC_FEATURES)}")
+    raise InvalidValueError(f"unknown diagnostic feature {name!r}; known: {', '.join(DIAGNOSTIC_FEATURES)}")
 
 
 @_rep.register_representation
@@ -283,9 +283,9 @@ class DiagnosticFeatures(_rep.Representation):
         feats = list(features) if features is not None else list(DIAGNOSTIC_FEATURES)
         unknown = [f for f in feats if f not in DIAGNOSTIC_FEATURES]
         if unknown:
-            raise ValueError(f"unknown diagnostic feature(s) {unknown}; known: {', '.join(DIAGNOSTIC_FEATURES)}")
+            raise InvalidValueError(f"unknown diagnostic feature(s) {unknown}; known: {', '.join(DIAGNOSTIC_FEATURES)}")
         if not 0.0 < float(min_coverage) <= 1.0:
-            raise ValueError(f"min_coverage must be in (0, 1], got {min_coverage!r}")
+            raise InvalidValueError(f"min_coverage must be in (0, 1], got {min_coverage!r}")
         self.features = feats
         self.min_coverage = float(min_coverage)
         self.from_cir = bool(from_cir)
@@ -371,7 +371,7 @@ class DiagnosticFeatures(_rep.Representation):
         if sel is not None:
             unknown = [f for f in sel if f not in DIAGNOSTIC_FEATURES]
             if unknown:
-                raise ValueError(f"diagnostic_features state names unknown feature(s) {unknown}")
+                raise InvalidValueError(f"diagnostic_features state names unknown feature(s) {unknown}")
             self.selected_ = list(sel)
         self.dropped_ = dict(state.get("dropped") or {})
         self.sources_ = dict(state.get("sources") or {})

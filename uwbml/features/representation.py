@@ -69,7 +69,7 @@ import pandas as pd
 from scipy.ndimage import gaussian_filter1d
 
 from ..devices import get_device, list_devices
-from ..errors import DataValidationError, UnknownDeviceError
+from ..errors import DataValidationError, InvalidValueError, UnknownDeviceError
 from .cir import P4_FEATURE_KEYS, P4_FEATURES, cir_statistics, p4_features
 
 __all__ = [
@@ -271,9 +271,9 @@ def _resample(values: np.ndarray, fp: np.ndarray, native_period_ns: float, befor
 
 def _check_window(before: int, after: int, period_ns: float) -> tuple[int, int, float]:
     if int(before) != before or int(after) != after or before < 0 or after < 0 or before + after < 1:
-        raise ValueError(f"before and after must be non-negative integers with before + after >= 1; got {before!r}, {after!r}")
+        raise InvalidValueError(f"before and after must be non-negative integers with before + after >= 1; got {before!r}, {after!r}")
     if not np.isfinite(period_ns) or period_ns <= 0:
-        raise ValueError(f"period_ns must be a positive grid spacing in ns; got {period_ns!r}")
+        raise InvalidValueError(f"period_ns must be a positive grid spacing in ns; got {period_ns!r}")
     return int(before), int(after), float(period_ns)
 
 
@@ -456,7 +456,7 @@ _CLASSES: dict[str, type] = {}
 def register_representation(cls):
     """Class decorator: make ``cls`` known to :func:`make_representation` and ``from_state`` by ``cls.name``."""
     if not cls.name or _CLASSES.get(cls.name, cls) is not cls:
-        raise ValueError(f"representation name {cls.name!r} is empty or already taken by {_CLASSES.get(cls.name)}")
+        raise InvalidValueError(f"representation name {cls.name!r} is empty or already taken by {_CLASSES.get(cls.name)}")
     _CLASSES[cls.name] = cls
     return cls
 
@@ -501,12 +501,12 @@ class Representation:
     def from_state(cls, state: dict) -> Representation:
         """Rebuild a representation (fitted values included) from :meth:`get_state`."""
         if not isinstance(state, dict) or "name" not in state:
-            raise ValueError(f"state must be a dict from get_state() with a 'name'; got {state!r:.80}")
+            raise InvalidValueError(f"state must be a dict from get_state() with a 'name'; got {state!r:.80}")
         target = _classes().get(state["name"])
         if target is None:
-            raise ValueError(f"unknown representation {state['name']!r} in state; known: {', '.join(REPRESENTATIONS)}")
+            raise InvalidValueError(f"unknown representation {state['name']!r} in state; known: {', '.join(REPRESENTATIONS)}")
         if cls is not Representation and target is not cls:
-            raise ValueError(f"state is of {state['name']!r}, not {cls.name!r}")
+            raise InvalidValueError(f"state is of {state['name']!r}, not {cls.name!r}")
         rep = target(**state.get("params", {}))
         rep._set_fitted_state(state)
         return rep
@@ -599,9 +599,9 @@ class AgnosticWindow(Representation):
                  dynamic_range_db: float = 30.0, noise_gate_db: float = 6.0, clip_high_db: float = 60.0):
         self.before, self.after, self.period_ns = _check_window(before, after, period_ns)
         if reference not in ("peak", "noise", "first_path", "both"):
-            raise ValueError(f"reference must be 'peak', 'noise', 'first_path' or 'both'; got {reference!r}")
+            raise InvalidValueError(f"reference must be 'peak', 'noise', 'first_path' or 'both'; got {reference!r}")
         if align not in ("calibrated", "toa"):
-            raise ValueError(f"align must be 'calibrated' or 'toa'; got {align!r}")
+            raise InvalidValueError(f"align must be 'calibrated' or 'toa'; got {align!r}")
         self.reference, self.align = reference, align
         # fixed at construction so a saved state keeps its reference when devices are added
         self.reference_sigma_ns = float(reference_pulse_sigma_ns() if reference_sigma_ns is None else reference_sigma_ns)
@@ -828,7 +828,7 @@ class AgnosticLinkFeatures(Representation):
     def __init__(self, *, before: int = 30, after: int = 15, reference_sigma_ns: float | None = None,
                  guard_ns: float = 20.0, noise_gate_db: float = 6.0, correction_scale: float = 1.0):
         if not 0.0 < float(correction_scale) <= 1.0:
-            raise ValueError(f"correction_scale must be in (0, 1], got {correction_scale!r}")
+            raise InvalidValueError(f"correction_scale must be in (0, 1], got {correction_scale!r}")
         self.correction_scale = float(correction_scale)
         self._base = AgnosticFeatures(before=before, after=after, reference_sigma_ns=reference_sigma_ns,
                                       guard_ns=guard_ns, noise_gate_db=noise_gate_db)
@@ -899,7 +899,7 @@ class AgnosticLinkFeatures(Representation):
         dev = frame["device"].astype(str).to_numpy()
         missing = sorted(set(dev) - set(self.calibration_))
         if missing:
-            raise ValueError(
+            raise InvalidValueError(
                 f"agnostic_link_features has no LOS calibration for device(s) {missing} (calibrated: "
                 f"{self.calibrated_devices or 'none'}); add one from LOS rows at known distances with "
                 "add_calibration(frame) (Predictor.calibrate(frame) for a saved model)")
@@ -952,5 +952,5 @@ def make_representation(name: str, **kw) -> Representation:
     """
     classes = _classes()
     if name not in classes:
-        raise ValueError(f"unknown representation {name!r}; known: {', '.join(REPRESENTATIONS)}")
+        raise InvalidValueError(f"unknown representation {name!r}; known: {', '.join(REPRESENTATIONS)}")
     return classes[name](**kw)

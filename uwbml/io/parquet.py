@@ -37,7 +37,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ..errors import ConfigError, DataValidationError, SchemaError
+from ..errors import ConfigError, DataValidationError, InvalidValueError, SchemaError
 from .schema import CONTRACT_VERSION, check_columns, to_arrow_table, validated_table
 
 try:  # POSIX: serialise manifest updates from several processes
@@ -180,7 +180,7 @@ DIAG_FORMS = ("dicts", "arrow")
 def _to_pandas(table: pa.Table, diag: str = "dicts") -> pd.DataFrame:
     # diag comes back as dicts (not lists of pairs), CIRs as float32 ndarrays
     if diag not in DIAG_FORMS:
-        raise ValueError(f"diag must be one of {DIAG_FORMS}, got {diag!r}")
+        raise InvalidValueError(f"diag must be one of {DIAG_FORMS}, got {diag!r}")
     if diag == "arrow" and "diag" in table.column_names:
         at = table.column_names.index("diag")
         df = table.drop_columns(["diag"]).to_pandas(maps_as_pydicts="strict")
@@ -342,7 +342,7 @@ def _skipped_record(skipped: Mapping[str, int] | None) -> dict[str, int]:
         if not isinstance(reason, str) or not reason:
             raise TypeError(f"skipped reasons must be non-empty strings, got {reason!r}")
         if int(count) != count or count < 0:
-            raise ValueError(f"skipped[{reason!r}] must be a non-negative int, got {count!r}")
+            raise InvalidValueError(f"skipped[{reason!r}] must be a non-negative int, got {count!r}")
         out[reason] = int(count)
     return out
 
@@ -434,9 +434,9 @@ class ShardWriter:
         n_shards: int | None = None,
     ) -> None:
         if not isinstance(dataset_name, str) or not dataset_name:
-            raise ValueError(f"dataset_name must be a non-empty string, got {dataset_name!r}")
+            raise InvalidValueError(f"dataset_name must be a non-empty string, got {dataset_name!r}")
         if n_shards is not None and (int(n_shards) != n_shards or n_shards < 1):
-            raise ValueError(f"n_shards must be a positive int or None, got {n_shards!r}")
+            raise InvalidValueError(f"n_shards must be a positive int or None, got {n_shards!r}")
         self.out_dir = Path(out_dir)
         self.dataset_name = dataset_name
         self.meta = _json_normal(dict(meta), "meta")
@@ -547,7 +547,7 @@ class ShardWriter:
     def missing_shards(self) -> list[int]:
         """Indices in ``range(n_shards)`` without a valid shard (requires ``n_shards``)."""
         if self.n_shards is None:
-            raise ValueError("missing_shards() needs n_shards; pass n_shards= to ShardWriter")
+            raise InvalidValueError("missing_shards() needs n_shards; pass n_shards= to ShardWriter")
         return [i for i in range(self.n_shards) if not self.has_shard(i)]
 
     def write_shard(
@@ -583,9 +583,9 @@ class ShardWriter:
             ``df`` breaks the data contract (the message names the shard file).
         """
         if int(index) != index or index < 0:
-            raise ValueError(f"shard index must be a non-negative int, got {index!r}")
+            raise InvalidValueError(f"shard index must be a non-negative int, got {index!r}")
         if self.n_shards is not None and index >= self.n_shards:
-            raise ValueError(f"shard index {index} out of range for n_shards={self.n_shards}")
+            raise InvalidValueError(f"shard index {index} out of range for n_shards={self.n_shards}")
         index = int(index)
         entry = {
             "index": index,

@@ -52,7 +52,7 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from ..errors import ImplausibleDataError
+from ..errors import ImplausibleDataError, InvalidValueError
 
 __all__ = [
     "EPOCH_SHARE",
@@ -310,7 +310,7 @@ def plausibility_findings(data: pd.DataFrame | pa.Table, *, skip: tuple[str, ...
         return []
     unknown = set(skip) - set(CHECKS)
     if unknown:
-        raise ValueError(f"unknown plausibility checks {sorted(unknown)}; known: {', '.join(CHECKS)}")
+        raise InvalidValueError(f"unknown plausibility checks {sorted(unknown)}; known: {', '.join(CHECKS)}")
     out: list[Finding] = []
     r = _numeric(df, "measured_distance_m")
     true = _numeric(df, "true_distance_m")

@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from ..devices import get_device
+from ..errors import InvalidValueError
 from ..rng import RNGLike, as_generator
 
 __all__ = ["make_frame"]
@@ -54,7 +55,7 @@ def make_frame(
     pandas.DataFrame
     """
     if n_epochs < 1 or n_anchors < 1:
-        raise ValueError(f"n_epochs and n_anchors must be >= 1, got {n_epochs} and {n_anchors}")
+        raise InvalidValueError(f"n_epochs and n_anchors must be >= 1, got {n_epochs} and {n_anchors}")
     gen = as_generator(rng)
     corners = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 8.0], [0.0, 8.0]])
     anchors = np.column_stack(

@@ -40,7 +40,7 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
-from ..errors import SchemaError
+from ..errors import InvalidValueError, SchemaError
 from ..localization import subset_residuals
 from .residual_kde import LABEL_AMBIGUOUS, LABEL_NLOS, kde_labels
 
@@ -118,15 +118,15 @@ def _check_input(df, h, dims, epoch_columns, min_anchors) -> list[str]:
     if len(df) == 0:
         raise SchemaError("label: the data has no rows")
     if not (isinstance(h, (int, float, np.floating)) and np.isfinite(h) and h > 0):
-        raise ValueError(f"h (KDE bandwidth) must be a positive number of metres, got {h!r}")
+        raise InvalidValueError(f"h (KDE bandwidth) must be a positive number of metres, got {h!r}")
     if dims is not None and dims not in (2, 3):
-        raise ValueError(
+        raise InvalidValueError(
             f"dims must be 2, 3 or None (inferred from the anchor heights), got {dims!r}"
         )
     if dims == 3 and "anchor_z_m" not in df.columns:
         raise SchemaError("dims=3 needs the column anchor_z_m; the data has none (use dims=2)")
     if min_anchors is not None and (int(min_anchors) != min_anchors or min_anchors < 1):
-        raise ValueError(f"min_anchors must be a positive integer or None, got {min_anchors!r}")
+        raise InvalidValueError(f"min_anchors must be a positive integer or None, got {min_anchors!r}")
     return keys
 
 
@@ -201,7 +201,7 @@ def label_dataset(
     d = infer_dims(df) if dims is None else int(dims)
     need = d + 2
     if min_anchors is not None and min_anchors < need:
-        raise ValueError(
+        raise InvalidValueError(
             f"min_anchors={min_anchors} is too small for {d}-D: P4's subset comparison needs at "
             f"least D + 2 = {need} anchors per epoch"
         )

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InvalidValueError
+
 __all__ = [
     "LABEL_LOS",
     "LABEL_NLOS",
@@ -67,9 +69,9 @@ def kde_labels(anchor_residuals: np.ndarray, h: float, *, grid_points: int = GRI
     """
     r = np.asarray(anchor_residuals, dtype=float)
     if r.ndim != 2:
-        raise ValueError(f"anchor_residuals must have shape (epochs, anchors), got {r.shape}")
+        raise InvalidValueError(f"anchor_residuals must have shape (epochs, anchors), got {r.shape}")
     if not (np.isfinite(h) and h > 0):
-        raise ValueError(f"KDE bandwidth h must be a positive number of metres, got {h!r}")
+        raise InvalidValueError(f"KDE bandwidth h must be a positive number of metres, got {h!r}")
     e, _ = r.shape
     fin = np.isfinite(r)
     n_fin = fin.sum(axis=1)
@@ -143,7 +145,7 @@ def choose_bandwidth(
         every set (all in [0, 1]); 0 when any of them is 0 or NaN.
     """
     if not dev_sets:
-        raise ValueError("choose_bandwidth needs at least one labelled development set")
+        raise InvalidValueError("choose_bandwidth needs at least one labelled development set")
     table = []
     for h in candidates:
         per = [labelling_scores(kde_labels(r, float(h))[0], t) for r, t in dev_sets]

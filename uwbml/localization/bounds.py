@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import InvalidValueError
 from .smallmat import sym_trace_inv
 
 __all__ = ["position_error_bound", "fisher_information"]
@@ -24,40 +25,40 @@ def _check(anchors, positions, range_std_m, mask):
     anchors = np.asarray(anchors, dtype=float)
     positions = np.asarray(positions, dtype=float)
     if positions.ndim != 2 or positions.shape[1] not in (2, 3):
-        raise ValueError(
+        raise InvalidValueError(
             f"positions must have shape (M, D) with D in {{2, 3}}, got {positions.shape}"
         )
     n_pos, dim = positions.shape
     if anchors.ndim not in (2, 3) or anchors.shape[-1] != dim:
-        raise ValueError(
+        raise InvalidValueError(
             f"anchors must have shape (N, {dim}) or ({n_pos}, N, {dim}) to match positions, "
             f"got {anchors.shape}"
         )
     if anchors.ndim == 3 and anchors.shape[0] != n_pos:
-        raise ValueError(f"per-location anchors need {n_pos} rows, got shape {anchors.shape}")
+        raise InvalidValueError(f"per-location anchors need {n_pos} rows, got shape {anchors.shape}")
     if not (np.all(np.isfinite(anchors)) and np.all(np.isfinite(positions))):
-        raise ValueError("anchors and positions must be finite")
+        raise InvalidValueError("anchors and positions must be finite")
     n_anchors = anchors.shape[-2]
     std = np.asarray(range_std_m, dtype=float)
     try:
         std = np.broadcast_to(std, (n_pos, n_anchors))
     except ValueError as exc:
-        raise ValueError(
+        raise InvalidValueError(
             f"range_std_m must be a scalar, ({n_anchors},) or ({n_pos}, {n_anchors}), "
             f"got shape {std.shape}"
         ) from exc
     if not np.all(np.isfinite(std) & (std > 0)):
-        raise ValueError("range_std_m must be finite and > 0 (metres)")
+        raise InvalidValueError("range_std_m must be finite and > 0 (metres)")
     if mask is None:
         sel = np.ones((n_pos, n_anchors), dtype=bool)
     else:
         sel = np.asarray(mask)
         if sel.dtype != bool:
-            raise ValueError(f"mask must be a boolean array, got dtype {sel.dtype}")
+            raise InvalidValueError(f"mask must be a boolean array, got dtype {sel.dtype}")
         try:
             sel = np.broadcast_to(sel, (n_pos, n_anchors))
         except ValueError as exc:
-            raise ValueError(
+            raise InvalidValueError(
                 f"mask must have shape ({n_anchors},) or ({n_pos}, {n_anchors}), got {sel.shape}"
             ) from exc
     return anchors, positions, std, sel

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InvalidValueError
 from .smallmat import normalised_det, sym_solve
 from .solve import P4, RangeResiduals, solve
 
@@ -105,7 +106,7 @@ def _as_float(name: str, value) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a numeric array, got {type(value).__name__}") from exc
+        raise InvalidValueError(f"{name} must be a numeric array, got {type(value).__name__}") from exc
     return arr
 
 
@@ -126,9 +127,9 @@ def select_dims(anchors, dims: int | None) -> np.ndarray:
     if dims is None:
         return anchors
     if anchors.ndim not in (2, 3):
-        raise ValueError(f"anchors must have shape (N, D) or (B, N, D), got shape {anchors.shape}")
+        raise InvalidValueError(f"anchors must have shape (N, D) or (B, N, D), got shape {anchors.shape}")
     if dims not in (2, 3) or dims > anchors.shape[-1]:
-        raise ValueError(
+        raise InvalidValueError(
             f"dims must be 2 or 3 and at most anchors.shape[-1]={anchors.shape[-1]}, got {dims!r}"
         )
     return anchors[..., :dims]
@@ -138,28 +139,28 @@ def _prepare(anchors, ranges, mask):
     """Validate shapes; return anchors (N,D)|(B,N,D), ranges (B,N), used, n_nan."""
     anchors = _as_float("anchors", anchors)
     if anchors.ndim not in (2, 3):
-        raise ValueError(
+        raise InvalidValueError(
             f"anchors must have shape (N, D) shared by all epochs or (B, N, D) per epoch, "
             f"got shape {anchors.shape}"
         )
     dim = anchors.shape[-1]
     if dim not in (2, 3):
-        raise ValueError(
+        raise InvalidValueError(
             f"anchors must have 2 or 3 coordinates per anchor (last axis), got {dim}; "
             "pass dims=2 to localise in the plane with 3-D anchor coordinates"
         )
     if not np.all(np.isfinite(anchors)):
-        raise ValueError("anchors must be finite; drop or mask anchors whose position is unknown")
+        raise InvalidValueError("anchors must be finite; drop or mask anchors whose position is unknown")
     ranges = _as_float("ranges", ranges)
     n_anchors = anchors.shape[-2]
     if ranges.ndim != 2 or ranges.shape[1] != n_anchors:
-        raise ValueError(
+        raise InvalidValueError(
             f"ranges must have shape (B, N) with N={n_anchors} anchors, got {ranges.shape}; "
             "for a single epoch use ranges[None, :]"
         )
     n_rows = ranges.shape[0]
     if anchors.ndim == 3 and anchors.shape[0] != n_rows:
-        raise ValueError(
+        raise InvalidValueError(
             f"per-epoch anchors of shape {anchors.shape} need one epoch per row of ranges "
             f"(B={n_rows})"
         )
@@ -168,11 +169,11 @@ def _prepare(anchors, ranges, mask):
     else:
         sel = np.asarray(mask)
         if sel.dtype != bool:
-            raise ValueError(f"mask must be a boolean array, got dtype {sel.dtype}")
+            raise InvalidValueError(f"mask must be a boolean array, got dtype {sel.dtype}")
         if sel.shape == (n_anchors,):
             sel = np.broadcast_to(sel, ranges.shape)
         elif sel.shape != ranges.shape:
-            raise ValueError(
+            raise InvalidValueError(
                 f"mask must have shape (B, N)={ranges.shape} or (N,)=({n_anchors},), "
                 f"got {sel.shape}"
             )
@@ -188,7 +189,7 @@ def _per_row(name: str, value, n_rows: int, dim: int) -> np.ndarray:
     if arr.shape == (dim,):
         arr = np.broadcast_to(arr, (n_rows, dim))
     elif arr.shape != (n_rows, dim):
-        raise ValueError(f"{name} must have shape ({dim},) or ({n_rows}, {dim}), got {arr.shape}")
+        raise InvalidValueError(f"{name} must have shape ({dim},) or ({n_rows}, {dim}), got {arr.shape}")
     return np.array(arr, dtype=float)
 
 
@@ -200,11 +201,11 @@ def _weights(range_std_m, shape) -> np.ndarray:
     try:
         std = np.broadcast_to(std, shape)
     except ValueError as exc:
-        raise ValueError(
+        raise InvalidValueError(
             f"range_std_m must be a scalar, (N,) or (B, N)={shape}, got shape {std.shape}"
         ) from exc
     if not np.all(np.isfinite(std) & (std > 0)):
-        raise ValueError("range_std_m must be finite and > 0 (metres)")
+        raise InvalidValueError("range_std_m must be finite and > 0 (metres)")
     return 1.0 / std**2
 
 
@@ -381,11 +382,11 @@ def gauss_newton(
     """
     anchors, ranges, used, n_nan = _prepare(anchors, ranges, mask)
     if not (np.isfinite(c) and c >= 0):
-        raise ValueError(f"c must be finite and >= 0 (1/metres), got {c!r}")
+        raise InvalidValueError(f"c must be finite and >= 0 (1/metres), got {c!r}")
     if not (np.isfinite(tol_m) and tol_m > 0):
-        raise ValueError(f"tol_m must be > 0 metres, got {tol_m!r}")
+        raise InvalidValueError(f"tol_m must be > 0 metres, got {tol_m!r}")
     if int(max_iter) != max_iter or max_iter < 1:
-        raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
+        raise InvalidValueError(f"max_iter must be a positive integer, got {max_iter!r}")
     n_rows, n_anchors = ranges.shape
     dim = anchors.shape[-1]
     weights = _weights(range_std_m, ranges.shape) * used
@@ -402,7 +403,7 @@ def gauss_newton(
     else:
         x_r = _per_row("reg_point", reg_point, n_rows, dim)
         if not np.all(np.isfinite(x_r)):
-            raise ValueError("reg_point must be finite")
+            raise InvalidValueError("reg_point must be finite")
     if x0 is None:
         x = linear_ls(anchors, ranges, used, degenerate_rtol=degenerate_rtol)[0]
     else:
@@ -463,5 +464,5 @@ def localize(anchors, ranges, mask=None, *, dims: int | None = None, **gn) -> So
     """
     anchors = select_dims(anchors, dims)
     if "x0" in gn:
-        raise ValueError("localize computes x0 itself; call gauss_newton to pass a start point")
+        raise InvalidValueError("localize computes x0 itself; call gauss_newton to pass a start point")
     return gauss_newton(anchors, ranges, mask, **gn)

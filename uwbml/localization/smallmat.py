@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import InvalidValueError
+
 __all__ = ["sym_det_adj", "sym_solve", "sym_trace_inv", "normalised_det"]
 
 
@@ -36,7 +38,7 @@ def sym_det_adj(mat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     dim = mat.shape[-1]
     if mat.ndim < 2 or mat.shape[-2] != dim or dim not in (2, 3):
-        raise ValueError(f"mat must have shape (..., 2, 2) or (..., 3, 3), got {mat.shape}")
+        raise InvalidValueError(f"mat must have shape (..., 2, 2) or (..., 3, 3), got {mat.shape}")
     if dim == 2:
         a, b, d = mat[..., 0, 0], mat[..., 0, 1], mat[..., 1, 1]
         det = a * d - b * b

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InvalidValueError
 from .smallmat import sym_solve
 
 __all__ = [
@@ -94,9 +95,9 @@ class Damping:
 
     def __post_init__(self):
         if self.scale not in ("trace", "diag"):
-            raise ValueError(f"Damping.scale must be 'trace' or 'diag', got {self.scale!r}")
+            raise InvalidValueError(f"Damping.scale must be 'trace' or 'diag', got {self.scale!r}")
         if not (self.mu0 > 0 and 0 < self.down < 1 < self.up):
-            raise ValueError(f"Damping needs mu0 > 0 and 0 < down < 1 < up, got {self}")
+            raise InvalidValueError(f"Damping needs mu0 > 0 and 0 < down < 1 < up, got {self}")
 
 
 #: P6 (TDOA, eq. 14): Levenberg, isotropic trace scaling, x0.3 / x10

@@ -29,6 +29,7 @@ from math import comb
 
 import numpy as np
 
+from ..errors import InvalidValueError
 from .multilateration import _prepare, gauss_newton, select_dims
 
 __all__ = [
@@ -66,11 +67,11 @@ def anchor_subsets(n_anchors: int, min_size: int) -> np.ndarray:
     [[1, 1, 1, 0], [1, 1, 0, 1], [1, 0, 1, 1], [0, 1, 1, 1], [1, 1, 1, 1]]
     """
     if int(n_anchors) != n_anchors or not 1 <= n_anchors <= MAX_SUBSET_ANCHORS:
-        raise ValueError(
+        raise InvalidValueError(
             f"n_anchors must be an integer in [1, {MAX_SUBSET_ANCHORS}], got {n_anchors!r}"
         )
     if int(min_size) != min_size or not 1 <= min_size <= n_anchors:
-        raise ValueError(
+        raise InvalidValueError(
             f"min_size must be an integer in [1, n_anchors={n_anchors}], got {min_size!r}"
         )
     n = int(n_anchors)
@@ -173,7 +174,7 @@ def subset_residuals(
     """
     anchors = select_dims(anchors, dims)
     if "x0" in gn or "mask" in gn:
-        raise ValueError("subset_residuals sets x0 and mask itself; use subsets= to choose anchors")
+        raise InvalidValueError("subset_residuals sets x0 and mask itself; use subsets= to choose anchors")
     anchors, ranges, _, _ = _prepare(anchors, ranges, None)
     n_epochs, n_anchors = ranges.shape
     dim = anchors.shape[-1]
@@ -183,12 +184,12 @@ def subset_residuals(
     else:
         subsets = np.asarray(subsets)
         if subsets.dtype != bool or subsets.ndim != 2 or subsets.shape[1] != n_anchors:
-            raise ValueError(
+            raise InvalidValueError(
                 f"subsets must be a boolean array of shape (S, {n_anchors}), "
                 f"got dtype {subsets.dtype} shape {subsets.shape}"
             )
     if int(max_rows) != max_rows or max_rows < 1:
-        raise ValueError(f"max_rows must be a positive integer, got {max_rows!r}")
+        raise InvalidValueError(f"max_rows must be a positive integer, got {max_rows!r}")
     n_sub = subsets.shape[0]
     position = np.full((n_epochs, n_sub, dim), np.nan)
     status = np.empty((n_epochs, n_sub), dtype="<U16")
@@ -270,13 +271,13 @@ def weighted_subset_position(
     if subset_mask is not None:
         sel = np.asarray(subset_mask)
         if sel.dtype != bool or sel.shape not in ((n_sub,), (n_epochs, n_sub)):
-            raise ValueError(
+            raise InvalidValueError(
                 f"subset_mask must be boolean of shape ({n_sub},) or ({n_epochs}, {n_sub}), "
                 f"got dtype {sel.dtype} shape {sel.shape}"
             )
         allowed = allowed & sel
     if not (np.isfinite(min_residual_m2) and min_residual_m2 > 0):
-        raise ValueError(f"min_residual_m2 must be > 0, got {min_residual_m2!r}")
+        raise InvalidValueError(f"min_residual_m2 must be > 0, got {min_residual_m2!r}")
     weight = np.where(allowed, 1.0 / np.maximum(analysis.subset_residual, min_residual_m2), 0.0)
     pos = np.where(allowed[..., None], analysis.position, 0.0)
     total = weight.sum(axis=1)

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InvalidValueError
 from ..labeling import LABEL_AMBIGUOUS, LABEL_NLOS, kde_labels
 from ..localization import localize, subset_residuals
 from .nlos import p4_mitigation
@@ -48,7 +49,7 @@ class SelfLearningNlos:
                  min_samples_leaf: int = 5, seed: int = 0):
         self.anchors = np.asarray(anchors, dtype=float)
         if self.anchors.ndim != 2 or self.anchors.shape[1] not in (2, 3):
-            raise ValueError(f"anchors must have shape (N, 2) or (N, 3), got {self.anchors.shape}")
+            raise InvalidValueError(f"anchors must have shape (N, 2) or (N, 3), got {self.anchors.shape}")
         self.h = float(h)
         self.residual_features = bool(residual_features)
         self.n_estimators = int(n_estimators)
@@ -63,9 +64,9 @@ class SelfLearningNlos:
         f = np.asarray(features, dtype=float)
         n = len(self.anchors)
         if r.ndim != 2 or r.shape[1] != n:
-            raise ValueError(f"ranges must have shape (epochs, {n}), got {r.shape}")
+            raise InvalidValueError(f"ranges must have shape (epochs, {n}), got {r.shape}")
         if f.ndim != 3 or f.shape[:2] != r.shape:
-            raise ValueError(f"features must have shape {r.shape + ('F',)}, got {f.shape}")
+            raise InvalidValueError(f"features must have shape {r.shape + ('F',)}, got {f.shape}")
         return r, f
 
     def features(self, ranges, features) -> np.ndarray:
@@ -91,12 +92,12 @@ class SelfLearningNlos:
         r, _ = self._check(ranges, features)
         d = self.anchors.shape[1]
         if len(self.anchors) < d + 2:
-            raise ValueError(f"self-labelling needs at least {d + 2} anchors in {d}-D, got {len(self.anchors)}")
+            raise InvalidValueError(f"self-labelling needs at least {d + 2} anchors in {d}-D, got {len(self.anchors)}")
         labels, status = kde_labels(subset_residuals(self.anchors, r).anchor_residual, self.h)
         done = labels != LABEL_AMBIGUOUS
         y = labels[done] == LABEL_NLOS
         if y.all() or not y.any():
-            raise ValueError(
+            raise InvalidValueError(
                 f"the self-labels hold one class only ({int(done.sum())} labelled ranges, {int(y.sum())} NLOS); "
                 "collect the initial phase where some anchors are obstructed"
             )

@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InvalidValueError
+
 __all__ = ["ESTIMATORS", "TASKS", "make_estimator", "estimator_class"]
 
 ESTIMATORS: tuple[str, ...] = ("rf", "gbt", "mlp", "cnn")
@@ -54,9 +56,9 @@ _GBT_DEFAULTS: dict[str, Any] = {
 def estimator_class(name: str, task: str) -> type:
     """The estimator class behind ``make_estimator(name, task)``."""
     if name not in ESTIMATORS:
-        raise ValueError(f"unknown estimator {name!r}; expected one of {ESTIMATORS}")
+        raise InvalidValueError(f"unknown estimator {name!r}; expected one of {ESTIMATORS}")
     if task not in TASKS:
-        raise ValueError(
+        raise InvalidValueError(
             f"unknown task {task!r}; expected 'classify' (NLOS probability) or 'regress' (range error)"
         )
     classify = task == "classify"
@@ -116,12 +118,12 @@ def make_estimator(name: str, task: str, *, seed: int | None = 0, **params: Any)
     valid = set(cls().get_params(deep=False))
     unknown = sorted(set(params) - valid)
     if unknown:
-        raise ValueError(
+        raise InvalidValueError(
             f"make_estimator({name!r}, {task!r}): unknown parameter(s) {unknown}; "
             f"{cls.__name__} takes {sorted(valid)}"
         )
     for key in ("random_state",) if name in ("rf", "gbt") else ("seed",):
         if key in params:
-            raise ValueError(f"make_estimator: pass the seed as seed=..., not {key}=")
+            raise InvalidValueError(f"make_estimator: pass the seed as seed=..., not {key}=")
     defaults.update(params)
     return cls(**defaults)

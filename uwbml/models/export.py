@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import UwbmlError
+from ..errors import InvalidValueError, UwbmlError
 from .persistence import file_sha256
 from .predictor import HEADS, Predictor, _positive_column
 
@@ -164,7 +164,7 @@ def write_onnx(est: Any, head: str, n_features: int, path: str | Path) -> str:
         The output name.
     """
     if head not in HEADS:
-        raise ValueError(f"head must be one of {HEADS}, got {head!r}")
+        raise InvalidValueError(f"head must be one of {HEADS}, got {head!r}")
     path = Path(path)
     output = "nlos_prob" if head == "classifier" else "error_m"
     if _is_torch(est):

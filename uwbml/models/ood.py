@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import InvalidValueError
+
 __all__ = ["DistributionGuard", "OutOfDistributionWarning"]
 
 
@@ -68,7 +70,7 @@ class DistributionGuard:
         X = np.asarray(X, dtype=np.float64)
         X = X[np.isfinite(X).all(axis=1)]
         if X.ndim != 2 or len(X) < 10:
-            raise ValueError(f"DistributionGuard.fit needs >= 10 finite rows, got {len(X)}")
+            raise InvalidValueError(f"DistributionGuard.fit needs >= 10 finite rows, got {len(X)}")
         d = X.shape[1]
         self.feature_names = list(feature_names) if feature_names is not None else [f"x{i}" for i in range(d)]
         q = (1.0 - self.quantile, self.quantile)
@@ -151,9 +153,9 @@ class DistributionGuard:
             g.precision_ = np.asarray(state["precision"], float)
             g.threshold_ = float(state["threshold"])
         except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"bad ood_guard entry ({type(exc).__name__}: {exc})") from exc
+            raise InvalidValueError(f"bad ood_guard entry ({type(exc).__name__}: {exc})") from exc
         d = len(g.feature_names)
         if not (g.lo_.shape == g.hi_.shape == g.center_.shape == g.scale_.shape == (d,)
                 and g.precision_.shape == (d, d) and g.threshold_ > 0):
-            raise ValueError(f"bad ood_guard entry: shapes do not match {d} features")
+            raise InvalidValueError(f"bad ood_guard entry: shapes do not match {d} features")
         return g

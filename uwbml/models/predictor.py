@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..errors import DataValidationError, SchemaError
+from ..errors import DataValidationError, InvalidValueError, SchemaError
 from .ood import DistributionGuard, OutOfDistributionWarning
 from .persistence import (
     ModelFileError,
@@ -278,7 +278,7 @@ class Predictor:
         metadata: dict | None = None,
     ) -> None:
         if classifier is None and regressor is None:
-            raise ValueError("Predictor needs a classifier, a regressor or both; got neither")
+            raise InvalidValueError("Predictor needs a classifier, a regressor or both; got neither")
         self.representation = representation
         self.classifier = classifier
         self.regressor = regressor
@@ -474,11 +474,11 @@ class Predictor:
             holds the status counts and the out-of-distribution share.
         """
         if on_invalid not in ("nan", "raise"):
-            raise ValueError(f"on_invalid must be 'nan' or 'raise', got {on_invalid!r}")
+            raise InvalidValueError(f"on_invalid must be 'nan' or 'raise', got {on_invalid!r}")
         if on_ood not in ON_OOD:
-            raise ValueError(f"on_ood must be one of {', '.join(ON_OOD)}, got {on_ood!r}")
+            raise InvalidValueError(f"on_ood must be one of {', '.join(ON_OOD)}, got {on_ood!r}")
         if policy not in ("learned", "model"):
-            raise ValueError(f"policy must be 'learned' or 'model', got {policy!r}")
+            raise InvalidValueError(f"policy must be 'learned' or 'model', got {policy!r}")
         X, status = self.features(df)
         ok = status == "ok"
         if on_invalid == "raise" and not ok.all():

@@ -47,6 +47,7 @@ from sklearn.utils.multiclass import type_of_target
 from sklearn.utils.validation import check_is_fitted, validate_data
 from torch import nn
 
+from ..errors import InvalidValueError
 from ..rng import as_generator
 
 __all__ = [
@@ -114,9 +115,9 @@ def focal_r_loss(
         Scalar for ``reduction="mean"``, else the per-element loss.
     """
     if base not in ("l1", "l2"):
-        raise ValueError(f"focal_r_loss: base must be 'l1' or 'l2', got {base!r}")
+        raise InvalidValueError(f"focal_r_loss: base must be 'l1' or 'l2', got {base!r}")
     if reduction not in ("mean", "none"):
-        raise ValueError(f"focal_r_loss: reduction must be 'mean' or 'none', got {reduction!r}")
+        raise InvalidValueError(f"focal_r_loss: reduction must be 'mean' or 'none', got {reduction!r}")
     abs_err = torch.abs(pred - target)
     per = abs_err if base == "l1" else abs_err * abs_err
     per = per * (2.0 * torch.sigmoid(beta * abs_err) - 1.0) ** gamma
@@ -222,9 +223,9 @@ def _resolve_device(device: str) -> torch.device:
     try:
         dev = torch.device(device)
     except (RuntimeError, TypeError) as exc:
-        raise ValueError(f"device must be 'auto', 'cpu' or 'cuda[:i]', got {device!r}") from exc
+        raise InvalidValueError(f"device must be 'auto', 'cpu' or 'cuda[:i]', got {device!r}") from exc
     if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(
+        raise InvalidValueError(
             f"device={device!r} but torch sees no CUDA GPU; use device='auto' or 'cpu'"
         )
     return dev
@@ -333,14 +334,14 @@ class _TorchEstimator(BaseEstimator):
             X_val = self._validate_X(eval_set[0], reset=False)
             y_val = self._encode_y(np.asarray(eval_set[1]), fitting=False)
             if len(X_val) != len(y_val):
-                raise ValueError(
+                raise InvalidValueError(
                     f"eval_set: X_val has {len(X_val)} rows but y_val has {len(y_val)}"
                 )
             X_tr, y_tr = X, y_enc
         elif self.validation_fraction > 0:
             n_val = max(1, int(round(self.validation_fraction * len(X))))
             if n_val >= len(X):
-                raise ValueError(
+                raise InvalidValueError(
                     f"validation_fraction={self.validation_fraction} leaves no training rows "
                     f"out of {len(X)}; lower it or pass more data"
                 )
@@ -548,7 +549,7 @@ class _TorchEstimator(BaseEstimator):
         tensors that do not match the architecture.
         """
         if not isinstance(config, Mapping) or config.get("format") != STATE_FORMAT:
-            raise ValueError(
+            raise InvalidValueError(
                 f"not a uwbml torch estimator config (format {config.get('format')!r} "
                 f"if a mapping; expected {STATE_FORMAT!r})"
                 if isinstance(config, Mapping)
@@ -557,7 +558,7 @@ class _TorchEstimator(BaseEstimator):
         name = config.get("class")
         target = TORCH_ESTIMATORS.get(name)
         if target is None or not issubclass(target, cls):
-            raise ValueError(
+            raise InvalidValueError(
                 f"config names class {name!r}; {cls.__name__}.from_state accepts "
                 f"{sorted(k for k, v in TORCH_ESTIMATORS.items() if issubclass(v, cls))}"
             )
@@ -571,7 +572,7 @@ class _TorchEstimator(BaseEstimator):
                 expected = getattr(est, p)
                 got = tuple(arch[p]) if p in target._tuple_params else arch[p]
                 if got != expected:
-                    raise ValueError(
+                    raise InvalidValueError(
                         f"architecture[{p!r}]={arch[p]!r} disagrees with params {expected!r}"
                     )
             n_features = int(config["n_features_in"])
@@ -590,7 +591,7 @@ class _TorchEstimator(BaseEstimator):
             if target._probability:
                 est.classes_ = np.asarray(config["classes"])
         except (KeyError, TypeError) as exc:
-            raise ValueError(f"malformed {name} state config: missing or bad entry {exc}") from exc
+            raise InvalidValueError(f"malformed {name} state config: missing or bad entry {exc}") from exc
         core = est._build_core(n_features)
         try:
             core.load_state_dict(
@@ -598,7 +599,7 @@ class _TorchEstimator(BaseEstimator):
                 strict=True,
             )
         except RuntimeError as exc:
-            raise ValueError(f"tensors do not match the {name} architecture {arch}: {exc}") from exc
+            raise InvalidValueError(f"tensors do not match the {name} architecture {arch}: {exc}") from exc
         est.module_ = core.eval()
         return est
 
@@ -611,15 +612,15 @@ class _RegressorMixin(RegressorMixin):
         if y.ndim == 2 and y.shape[1] == 1:
             y = y[:, 0]
         if y.ndim != 1:
-            raise ValueError(f"y must be 1-D (range error in metres), got shape {y.shape}")
+            raise InvalidValueError(f"y must be 1-D (range error in metres), got shape {y.shape}")
         if not np.all(np.isfinite(y)):
             bad = int(np.flatnonzero(~np.isfinite(y))[0])
-            raise ValueError(f"y contains NaN or inf (first at row {bad}); drop or fill those rows")
+            raise InvalidValueError(f"y contains NaN or inf (first at row {bad}); drop or fill those rows")
         return y.astype(np.float32)
 
     def _loss_fn(self):
         if self.loss not in REGRESSION_LOSSES:
-            raise ValueError(
+            raise InvalidValueError(
                 f"{type(self).__name__}: loss={self.loss!r}; expected one of {REGRESSION_LOSSES}"
             )
         if self.loss == "mse":
@@ -628,7 +629,7 @@ class _RegressorMixin(RegressorMixin):
             return nn.HuberLoss(delta=float(self.huber_delta))
         beta, gamma, base = float(self.focal_beta), float(self.focal_gamma), self.focal_base
         if not beta > 0 or not gamma >= 0 or base not in ("l1", "l2"):
-            raise ValueError(
+            raise InvalidValueError(
                 f"{type(self).__name__}: focal_beta={self.focal_beta!r} (> 0), focal_gamma="
                 f"{self.focal_gamma!r} (>= 0), focal_base={self.focal_base!r} ('l1' or 'l2')"
             )
@@ -650,7 +651,7 @@ class _ClassifierMixin(ClassifierMixin):
             kind = type_of_target(y, input_name="y", raise_unknown=True)
             classes = np.unique(y)
             if kind != "binary" or len(classes) != 2:
-                raise ValueError(
+                raise InvalidValueError(
                     f"Only binary classification is supported. The type of the target is {kind}: "
                     f"{type(self).__name__} is a LOS/NLOS classifier and needs y with exactly 2 "
                     f"classes, got {len(classes)}"
@@ -658,7 +659,7 @@ class _ClassifierMixin(ClassifierMixin):
             self.classes_ = classes
         unknown = ~np.isin(y, self.classes_)
         if unknown.any():
-            raise ValueError(
+            raise InvalidValueError(
                 f"y holds label {y[np.flatnonzero(unknown)[0]]!r} not among the fitted classes "
                 f"{self.classes_.tolist()}"
             )
@@ -679,7 +680,7 @@ class _ClassifierMixin(ClassifierMixin):
             return n / (2.0 * max(n - n_pos, 1.0)), n / (2.0 * max(n_pos, 1.0))
         if isinstance(cw, Mapping):
             return float(cw.get(self.classes_[0], 1.0)), float(cw.get(self.classes_[1], 1.0))
-        raise ValueError(
+        raise InvalidValueError(
             f"{type(self).__name__}: class_weight={cw!r}; expected None, 'balanced' or a "
             "dict {class label: weight}"
         )
@@ -721,7 +722,7 @@ class _MLPBase(_TorchEstimator):
     def _build_core(self, n_features: int) -> nn.Module:
         sizes = tuple(self.hidden_sizes)
         if not sizes or any(int(h) < 1 for h in sizes):
-            raise ValueError(
+            raise InvalidValueError(
                 f"{type(self).__name__}: hidden_sizes={self.hidden_sizes!r}; expected a non-empty "
                 "sequence of ints >= 1 (P3: (256, 256, 256))"
             )
@@ -741,7 +742,7 @@ class _CNNBase(_TorchEstimator):
     def _build_core(self, n_features: int) -> nn.Module:
         chans = tuple(self.channels)
         if not chans or any(int(c) < 1 for c in chans):
-            raise ValueError(
+            raise InvalidValueError(
                 f"{type(self).__name__}: channels={self.channels!r}; expected ints >= 1"
             )
         if not (
@@ -749,16 +750,16 @@ class _CNNBase(_TorchEstimator):
             and self.kernel_size >= 1
             and self.kernel_size % 2
         ):
-            raise ValueError(
+            raise InvalidValueError(
                 f"{type(self).__name__}: kernel_size={self.kernel_size!r}; expected an odd int >= 1 "
                 "('same' padding keeps the TOA at the same index)"
             )
         if not (isinstance(self.pool, (int, np.integer)) and self.pool >= 1):
-            raise ValueError(
+            raise InvalidValueError(
                 f"{type(self).__name__}: pool={self.pool!r}; expected an int >= 1 (1 = no pooling)"
             )
         if not (isinstance(self.hidden, (int, np.integer)) and self.hidden >= 1):
-            raise ValueError(f"{type(self).__name__}: hidden={self.hidden!r}; expected an int >= 1")
+            raise InvalidValueError(f"{type(self).__name__}: hidden={self.hidden!r}; expected an int >= 1")
         return _CIRCNN(
             n_features,
             chans,

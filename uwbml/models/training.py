@@ -47,7 +47,7 @@ import pandas as pd
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from ..config_files import read_yaml_mapping, validate_model
-from ..errors import ConfigError
+from ..errors import ConfigError, InvalidValueError
 from .predictor import Predictor, cir_row_status, needs_cir, represent, transform_rows
 
 __all__ = [
@@ -122,9 +122,9 @@ class TrainConfig(BaseModel):
         from ..features.representation import REPRESENTATIONS
 
         if self.classifier is None and self.regressor is None:
-            raise ValueError("give a classifier, a regressor or both")
+            raise InvalidValueError("give a classifier, a regressor or both")
         if self.representation.name not in (*REPRESENTATIONS, "auto"):
-            raise ValueError(
+            raise InvalidValueError(
                 f"representation {self.representation.name!r} unknown; known: {', '.join(REPRESENTATIONS)}"
             )
         from .estimators import ESTIMATORS
@@ -132,9 +132,9 @@ class TrainConfig(BaseModel):
         for head in ("classifier", "regressor"):
             spec = getattr(self, head)
             if spec is not None and spec.name not in ESTIMATORS:
-                raise ValueError(f"{head} {spec.name!r} unknown; known: {', '.join(ESTIMATORS)}")
+                raise InvalidValueError(f"{head} {spec.name!r} unknown; known: {', '.join(ESTIMATORS)}")
         if self.device_agnostic and self.representation.name not in AGNOSTIC_REPRESENTATIONS:
-            raise ValueError(
+            raise InvalidValueError(
                 f"device_agnostic: true needs a device-agnostic representation ({', '.join(AGNOSTIC_REPRESENTATIONS)}); "
                 f"{self.representation.name!r} is fitted per device"
             )

@@ -29,6 +29,7 @@ import numpy as np
 
 from ..channel.link import LinkChannel
 from ..devices.profile import DeviceProfile
+from ..errors import InvalidValueError
 from ..rng import RNGLike, as_generator, gaussian_fill
 
 __all__ = [
@@ -490,7 +491,7 @@ def signal_floor_std(device: DeviceProfile, clean_peak: np.ndarray) -> np.ndarra
     if dr is None:
         return None
     if device.cir_kind == "energy":
-        raise ValueError(
+        raise InvalidValueError(
             f"device {device.id!r}: link.cir_dynamic_range_db applies to coherent CIRs only, "
             f"not cir_kind 'energy'"
         )

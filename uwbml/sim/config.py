@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from ..channel.link import ChannelConfig
 from ..config_files import read_yaml_mapping, validate_model
+from ..errors import InvalidValueError
 
 __all__ = ["NlosFraction", "SimulationConfig", "load_simulation_config"]
 
@@ -79,7 +80,7 @@ class SimulationConfig(BaseModel):
     @classmethod
     def _nonempty(cls, v):
         if not v:
-            raise ValueError("devices must list at least one device id")
+            raise InvalidValueError("devices must list at least one device id")
         return v
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import InvalidValueError
 from ..rng import RNGLike, as_generator
 from .effects.level import load_range_bias_table, rsl_range_bias_m
 from .twr import DW1000_TIMESTAMP_LSB_S, SPEED_OF_LIGHT_M_S, four_msg_alt_ds_twr_tof_s
@@ -75,7 +76,7 @@ class SimulatedDelayNetwork:
         self.clock_drift = np.asarray(clock_ppm, dtype=float) * 1e-6
         n = self.tx_delay_s.size
         if self.rx_delay_s.shape != (n,) or self.clock_drift.shape != (n,):
-            raise ValueError("tx_delay_s, rx_delay_s and clock_ppm must be 1-D of equal length")
+            raise InvalidValueError("tx_delay_s, rx_delay_s and clock_ppm must be 1-D of equal length")
         self.bias_scale = np.broadcast_to(np.asarray(bias_scale, dtype=float), (n,)).copy()
         self.noise = float(timestamp_noise_std_s)
         self.rsl_ref, self.d_ref, self.n_pl = (
@@ -162,7 +163,7 @@ class SimulatedDelayNetwork:
         j = np.atleast_1d(np.asarray(responder, dtype=int))[:, None]
         s = np.asarray(settings_units, dtype=float) * DW_TIME_UNIT_S
         if s.shape != (self.n_devices,):
-            raise ValueError(f"settings_units must have shape ({self.n_devices},), got {s.shape}")
+            raise InvalidValueError(f"settings_units must have shape ({self.n_devices},), got {s.shape}")
         shape = (i.shape[0], int(n))
         g = self.rng
         dist = np.broadcast_to(np.atleast_1d(np.asarray(distance_m, dtype=float))[:, None], shape)

@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from ..config_files import format_validation_error
-from ..errors import ConfigError, SimulationError
+from ..errors import ConfigError, InvalidValueError, SimulationError
 from ..paths import config_dir
 from ..rng import RNGLike, as_generator
 
@@ -110,7 +110,7 @@ class ConditionFits(_Frozen):
     @model_validator(mode="after")
     def _some(self) -> ConditionFits:
         if self.gaussian is None and self.burr is None and self.lognormal is None:
-            raise ValueError("a condition needs at least one of gaussian, burr, lognormal")
+            raise InvalidValueError("a condition needs at least one of gaussian, burr, lognormal")
         return self
 
     def pick(self, family: Family):
@@ -154,7 +154,7 @@ def _load_cached(path: str) -> EmpiricalErrorTable:
 
 def _check_family(family: str) -> None:
     if family not in ("burr", "lognormal"):
-        raise ValueError(f"family must be 'burr' or 'lognormal' (P2 TABLE VII), got {family!r}")
+        raise InvalidValueError(f"family must be 'burr' or 'lognormal' (P2 TABLE VII), got {family!r}")
 
 
 def error_distribution(
@@ -274,7 +274,7 @@ def range_errors_from_scores(
     cond = np.asarray(condition).astype(str)
     z = np.asarray(z, dtype=np.float64)
     if z.shape != cond.shape:
-        raise ValueError(f"z must have the shape of condition {cond.shape}, got {z.shape}")
+        raise InvalidValueError(f"z must have the shape of condition {cond.shape}, got {z.shape}")
     table = table if table is not None else load_error_table()
     labels, inverse = np.unique(cond.reshape(-1), return_inverse=True)
     dists = [error_distribution(c, family=family, table=table) for c in labels]
@@ -335,14 +335,14 @@ def draw_correlated_range_errors(
     """
     w = float(white_share)
     if not 0.0 <= w < 1.0:
-        raise ValueError(f"white_share must be in [0, 1), got {white_share!r}")
+        raise InvalidValueError(f"white_share must be in [0, 1), got {white_share!r}")
     cond = np.asarray(condition).astype(str)
     if cond.ndim != 2:
-        raise ValueError(f"condition must have shape (T, N), got {cond.shape}")
+        raise InvalidValueError(f"condition must have shape (T, N), got {cond.shape}")
     n_t = cond.shape[0]
     r = np.broadcast_to(np.asarray(rho, dtype=np.float64), (n_t,))
     if not np.all((r >= 0) & (r <= 1)):
-        raise ValueError("rho must be in [0, 1]")
+        raise InvalidValueError("rho must be in [0, 1]")
     gen = as_generator(rng)
     e = gen.standard_normal(cond.shape)
     z = np.empty_like(e)

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
+from ..errors import InvalidValueError
+
 __all__ = ["LinkBatch"]
 
 
@@ -49,7 +51,7 @@ class LinkBatch:
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, np.ndarray) and v.shape[0] != n:
-                raise ValueError(f"LinkBatch.{f.name} has {v.shape[0]} rows, expected {n}")
+                raise InvalidValueError(f"LinkBatch.{f.name} has {v.shape[0]} rows, expected {n}")
 
     def __len__(self) -> int:
         return len(self.anchor_id)

@@ -49,7 +49,7 @@ from pydantic import (
 )
 
 from ..config_files import format_validation_error, read_yaml_mapping
-from ..errors import ConfigError
+from ..errors import ConfigError, InvalidValueError
 from ..paths import config_dir
 from ..rng import RNGLike, as_generator
 from .geometry import GEOM_TOL_M as _GEOM_TOL_M
@@ -110,7 +110,7 @@ MIN_LINK_DISTANCE_M = 1e-3
 
 def _check_material(value: str) -> str:
     if value not in MATERIAL_PRIORITY:
-        raise ValueError(
+        raise InvalidValueError(
             f"unknown material {value!r}; known materials: {', '.join(MATERIAL_PRIORITY)}"
         )
     return value
@@ -118,7 +118,7 @@ def _check_material(value: str) -> str:
 
 def _check_range(value: tuple[float, float] | None, what: str) -> tuple[float, float] | None:
     if value is not None and not value[0] < value[1]:
-        raise ValueError(f"{what} must be (low, high) with low < high; got {value}")
+        raise InvalidValueError(f"{what} must be (low, high) with low < high; got {value}")
     return value
 
 
@@ -183,7 +183,7 @@ class Wall(_Frozen):
             np.hypot(self.end_m[0] - self.start_m[0], self.end_m[1] - self.start_m[1])
             <= _GEOM_TOL_M
         ):
-            raise ValueError(
+            raise InvalidValueError(
                 f"wall {self.name or ''} has zero length (start_m == end_m == {self.start_m}); "
                 "give two distinct end points"
             )
@@ -232,7 +232,7 @@ class BoxObstacle(_Frozen):
     @model_validator(mode="after")
     def _ordered(self) -> BoxObstacle:
         if not all(lo < hi for lo, hi in zip(self.min_m, self.max_m, strict=True)):
-            raise ValueError(
+            raise InvalidValueError(
                 f"box {self.name or ''} needs min_m < max_m on every axis; got {self.min_m}, {self.max_m}"
             )
         return self
@@ -293,14 +293,14 @@ class TagGrid(_Frozen):
     @classmethod
     def _ordered(cls, v, info):
         if not v[0] <= v[1]:
-            raise ValueError(f"{info.field_name} must be (min, max) with min <= max; got {v}")
+            raise InvalidValueError(f"{info.field_name} must be (min, max) with min <= max; got {v}")
         return v
 
     @model_validator(mode="after")
     def _not_huge(self) -> TagGrid:
         n = self._count(self.x_m) * self._count(self.y_m)
         if n > _MAX_TAG_POSITIONS:
-            raise ValueError(
+            raise InvalidValueError(
                 f"grid has {n} points (> {_MAX_TAG_POSITIONS}); step_m={self.step_m} is in metres -- "
                 "is it too small?"
             )
@@ -345,10 +345,10 @@ class TagTrajectory(_Frozen):
         seg = np.linalg.norm(np.diff(np.asarray(self.waypoints_m, dtype=float), axis=0), axis=1)
         if np.any(seg <= _GEOM_TOL_M):
             i = int(np.flatnonzero(seg <= _GEOM_TOL_M)[0])
-            raise ValueError(f"waypoints {i} and {i + 1} coincide; remove the duplicate")
+            raise InvalidValueError(f"waypoints {i} and {i + 1} coincide; remove the duplicate")
         n = self._samples(float(seg.sum()))
         if n > _MAX_TAG_POSITIONS:
-            raise ValueError(
+            raise InvalidValueError(
                 f"trajectory has {n} samples (> {_MAX_TAG_POSITIONS}); check speed_m_s and rate_hz"
             )
         return self
@@ -404,7 +404,7 @@ class Scene(_Frozen):
         ids = [a.id for a in self.anchors]
         dup = sorted({i for i in ids if ids.count(i) > 1})
         if dup:
-            raise ValueError(f"anchor ids must be unique; repeated: {dup}")
+            raise InvalidValueError(f"anchor ids must be unique; repeated: {dup}")
         return self
 
     @property
@@ -681,15 +681,15 @@ def assign_nlos_fraction(
         raise TypeError(f"links must be a LinkBatch; got {type(links).__name__}")
     q = float(q)
     if not 0.0 <= q <= 1.0:
-        raise ValueError(f"q is the share of NLOS anchors per epoch and must be in [0, 1]; got {q}")
+        raise InvalidValueError(f"q is the share of NLOS anchors per epoch and must be in [0, 1]; got {q}")
     if rounding not in ("round", "floor"):
-        raise ValueError(f"rounding must be 'round' or 'floor'; got {rounding!r}")
+        raise InvalidValueError(f"rounding must be 'round' or 'floor'; got {rounding!r}")
     materials = tuple(materials)
     if not materials:
-        raise ValueError("materials must name at least one NLOS material")
+        raise InvalidValueError("materials must name at least one NLOS material")
     for m in materials:
         if m not in MATERIAL_PRIORITY:
-            raise ValueError(
+            raise InvalidValueError(
                 f"unknown material {m!r} in materials; known materials: {', '.join(MATERIAL_PRIORITY)}"
             )
     gen = as_generator(rng)

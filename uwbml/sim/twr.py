@@ -45,6 +45,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ..errors import InvalidValueError
 from ..rng import RNGLike, as_generator
 
 __all__ = [
@@ -121,7 +122,7 @@ def quantise_timestamps_s(local_time_s: ArrayLike, lsb_s: float) -> np.ndarray:
     t = np.asarray(local_time_s, dtype=float)
     lsb_s = float(lsb_s)
     if lsb_s < 0 or not np.isfinite(lsb_s):
-        raise ValueError(f"timestamp_lsb_s must be a finite value >= 0 (0 = off), got {lsb_s}")
+        raise InvalidValueError(f"timestamp_lsb_s must be a finite value >= 0 (0 = off), got {lsb_s}")
     if lsb_s == 0:
         return t
     return np.floor(t / lsb_s) * lsb_s
@@ -130,27 +131,27 @@ def quantise_timestamps_s(local_time_s: ArrayLike, lsb_s: float) -> np.ndarray:
 def _prepare(tof_s, replies, drifts, delays, offsets, noise_std_s, lsb_s, rng):
     tof = np.asarray(tof_s, dtype=float)
     if np.any(~np.isfinite(tof)) or np.any(tof < 0):
-        raise ValueError("tof_s must be finite and >= 0 (seconds of true time of flight)")
+        raise InvalidValueError("tof_s must be finite and >= 0 (seconds of true time of flight)")
     arrays = {"tof_s": tof}
     for name, v in {**replies, **drifts, **delays, **offsets}.items():
         a = np.asarray(v, dtype=float)
         if np.any(~np.isfinite(a)):
-            raise ValueError(f"{name} must be finite, got non-finite values")
+            raise InvalidValueError(f"{name} must be finite, got non-finite values")
         arrays[name] = a
     for name in replies:
         if np.any(arrays[name] <= 0):
-            raise ValueError(
+            raise InvalidValueError(
                 f"{name} must be > 0 s (a reply/processing time), got min {arrays[name].min()}"
             )
     for name in drifts:
         if np.any(np.abs(arrays[name]) >= 1e-2):
-            raise ValueError(
+            raise InvalidValueError(
                 f"{name} is a fractional frequency error (ppm * 1e-6); |value| >= 1e-2 "
                 f"looks like ppm were passed unscaled (max |value| {np.abs(arrays[name]).max()})"
             )
     noise = np.asarray(noise_std_s, dtype=float)
     if np.any(noise < 0) or np.any(~np.isfinite(noise)):
-        raise ValueError(f"timestamp_noise_std_s must be finite and >= 0, got {noise_std_s}")
+        raise InvalidValueError(f"timestamp_noise_std_s must be finite and >= 0, got {noise_std_s}")
     shape = np.broadcast_shapes(*(a.shape for a in arrays.values()), noise.shape)
     out = {k: np.broadcast_to(v, shape).astype(float) for k, v in arrays.items()}
     gen = as_generator(rng) if np.any(noise > 0) else None
@@ -481,7 +482,7 @@ timestamp_noise_std_s, timestamp_lsb_s, rng
         Estimated ToF (s).  Drift error: :func:`four_msg_alt_ds_twr_error_s`.
     """
     if form not in ("17", "16a", "16b"):
-        raise ValueError(f"form must be '17', '16a' or '16b' (seed 000 eq. numbers), got {form!r}")
+        raise InvalidValueError(f"form must be '17', '16a' or '16b' (seed 000 eq. numbers), got {form!r}")
     gap = reply_resp_s if gap_resp_s is None else gap_resp_s
     a, noise, lsb, gen = _prepare(
         tof_s,
@@ -562,7 +563,7 @@ def simulate_twr_tof_s(
     try:
         func = _SCHEME_FUNCS[scheme]
     except KeyError:
-        raise ValueError(f"unknown TWR scheme {scheme!r}; expected one of {TWR_SCHEMES}") from None
+        raise InvalidValueError(f"unknown TWR scheme {scheme!r}; expected one of {TWR_SCHEMES}") from None
     if scheme == "ss_twr":
         return func(tof_s, reply_resp_s=reply_resp_s, **kwargs)
     if reply_init_s is None:
@@ -677,7 +678,7 @@ def four_msg_alt_ds_twr_error_s(
         return ea * tf  # seed 000 eq. (20), second line: T~_f = k_a T_f
     if form == "17":
         return alt_ds_twr_error_s(tf, ea, eb)
-    raise ValueError(f"form must be '17', '16a' or '16b' (seed 000 eq. numbers), got {form!r}")
+    raise InvalidValueError(f"form must be '17', '16a' or '16b' (seed 000 eq. numbers), got {form!r}")
 
 
 def antenna_delay_error_s(

@@ -71,7 +71,7 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 
-from ...errors import ConfigError, DataValidationError
+from ...errors import ConfigError, DataValidationError, InvalidValueError
 from ...paths import data_root
 from ..schema import validated_table
 from .csv_map import _numeric
@@ -191,7 +191,7 @@ def _read_static_file(path: Path, errors: str, counts: dict) -> pd.DataFrame | N
         try:
             values = [float(fields[p]) for p in pos]
             if not all(math.isfinite(v) for v in values):
-                raise ValueError("not finite")
+                raise InvalidValueError("not finite")
         except ValueError:
             if errors == "skip":
                 skipped["non_numeric_field"] = skipped.get("non_numeric_field", 0) + 1

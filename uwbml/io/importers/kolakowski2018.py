@@ -64,7 +64,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ...errors import DataValidationError
+from ...errors import DataValidationError, InvalidValueError
 from ...paths import data_root
 from .result import ImportResult
 
@@ -157,7 +157,7 @@ class _Log:
         try:
             values = np.loadtxt(block, delimiter=",", dtype=np.int64, ndmin=2)
             if values.shape != (n_taps, 2):
-                raise ValueError("wrong shape")
+                raise InvalidValueError("wrong shape")
         except ValueError:
             for k, text in enumerate(block):  # error path only: find the offending line
                 if not _CIR_LINE.match(text):
@@ -399,7 +399,7 @@ def read_kolakowski2018(
         ``pairs.csv`` row, a pair whose anchor or tag has no coordinates.
     """
     if cir_frame not in ("response", "report"):
-        raise ValueError(f"cir_frame must be 'response' or 'report', got {cir_frame!r}")
+        raise InvalidValueError(f"cir_frame must be 'response' or 'report', got {cir_frame!r}")
     base = Path(root) if root is not None else data_root() / DATASET
     results = base / "results" if (base / "results").is_dir() else base
     if not results.is_dir():

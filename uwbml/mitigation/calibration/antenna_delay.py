@@ -50,7 +50,13 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from ...errors import CalibrationWarning, ConfigError, DataValidationError, SchemaError
+from ...errors import (
+    CalibrationWarning,
+    ConfigError,
+    DataValidationError,
+    InvalidValueError,
+    SchemaError,
+)
 from ...paths import config_dir
 from ...rng import RNGLike, as_generator
 from ...sim.delay_network import SimulatedDelayNetwork
@@ -261,7 +267,7 @@ class AntennaDelayCalibration:
 
         refuse_calibrated(df, "AntennaDelayCalibration")
         if on_missing not in ("error", "flag"):
-            raise ValueError(f"on_missing must be 'error' or 'flag', got {on_missing!r}")
+            raise InvalidValueError(f"on_missing must be 'error' or 'flag', got {on_missing!r}")
         missing_cols = [
             c for c in ("tag_id", "anchor_id", "measured_distance_m") if c not in df.columns
         ]
@@ -560,7 +566,7 @@ def calibrate_tws_ife(
     opt = options or load_antenna_delay_options()
     dev = np.asarray(devices, dtype=int)
     if dev.size != 3 or len(set(dev.tolist())) != 3:
-        raise ValueError(
+        raise InvalidValueError(
             f"TWS-IFE calibrates three distinct devices at equal distances, got {list(devices)}; "
             "add more devices afterwards with extend_calibration()"
         )
@@ -641,7 +647,7 @@ def calibrate_aps014(
     g = as_generator(rng)
     dev = np.asarray(devices, dtype=int)
     if dev.size < 3:
-        raise ValueError(
+        raise InvalidValueError(
             f"APS014 needs three or more devices at known distances, got {list(devices)}"
         )
     t0, x0, cpu0 = time.perf_counter(), network.exchanges, time.process_time()
@@ -702,7 +708,7 @@ def extend_calibration(
     ref = np.array([int(k) for k in calibration.device_ids])
     new = np.asarray(new_devices, dtype=int)
     if np.intersect1d(ref, new).size:
-        raise ValueError(f"devices {np.intersect1d(ref, new).tolist()} are already calibrated")
+        raise InvalidValueError(f"devices {np.intersect1d(ref, new).tolist()} are already calibrated")
     if new.size == 0:
         return calibration
     start = float(np.mean(calibration.combined_delay_units))

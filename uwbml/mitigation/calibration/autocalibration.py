@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from ...errors import DataValidationError, SchemaError
+from ...errors import DataValidationError, InvalidValueError, SchemaError
 from ._common import SCHEMA_VERSION, check_dict
 from .bias_model import CalibrationError, CalibrationWarning, RangeBiasModel, locate_lm
 
@@ -76,7 +76,7 @@ def classical_mds(distance_m, dim: int = 2) -> np.ndarray:
     D = np.asarray(distance_m, dtype=float)
     n = D.shape[0]
     if D.shape != (n, n) or n < dim + 1:
-        raise ValueError(f"distance_m must be square with >= {dim + 1} rows, got {D.shape}")
+        raise InvalidValueError(f"distance_m must be square with >= {dim + 1} rows, got {D.shape}")
     if not np.isfinite(D).all():
         raise DataValidationError("classical_mds: distance matrix has NaN entries")
     D = 0.5 * (D + D.T)
@@ -99,7 +99,7 @@ def frame_transform(anchors_m, origin: int = 0, axis: int = -1, positive: int | 
     t = A[origin].copy()
     v = A[axis] - t
     if np.hypot(*v) < 1e-9:
-        raise ValueError(f"anchors {origin} and {axis} coincide; cannot fix the frame")
+        raise InvalidValueError(f"anchors {origin} and {axis} coincide; cannot fix the frame")
     c, s = v / np.hypot(*v)
     M = np.array([[c, s], [-s, c]])
     if positive is not None and ((A[positive] - t) @ M.T)[1] < 0:
@@ -175,7 +175,7 @@ def autocalibrate(
         raise CalibrationError(f"2-D autocalibration needs >= 3 anchors, got {n_a}")
     A0 = np.asarray(anchor_init_m, dtype=float)[:, :2]
     if A0.shape != (n_a, 2) or not np.isfinite(A0).all():
-        raise ValueError(f"anchor_init_m must be a finite ({n_a}, 2) array, got {A0.shape}")
+        raise InvalidValueError(f"anchor_init_m must be a finite ({n_a}, 2) array, got {A0.shape}")
     origin, axis = origin % n_a, axis % n_a
     if positive is not None:
         positive %= n_a

@@ -31,7 +31,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pandas as pd
 
-from ...errors import CalibrationError, CalibrationWarning, DataValidationError, SchemaError
+from ...errors import (
+    CalibrationError,
+    CalibrationWarning,
+    DataValidationError,
+    InvalidValueError,
+    SchemaError,
+)
 from ...localization.solve import DEPRETER_LM, RangeResiduals, solve
 from ._common import SCHEMA_VERSION, check_dict
 
@@ -99,11 +105,11 @@ def basis_matrix(range_m, rssi_dbm, terms=BASIS_TERMS) -> np.ndarray:
     """
     unknown = [t for t in terms if t not in _TERM_FUNCS]
     if unknown:
-        raise ValueError(f"unknown basis terms {unknown}; choose from {list(BASIS_TERMS)}")
+        raise InvalidValueError(f"unknown basis terms {unknown}; choose from {list(BASIS_TERMS)}")
     r = np.maximum(np.asarray(range_m, dtype=float), R_MIN_M) / R_SCALE_M
     if _needs_rssi(terms):
         if rssi_dbm is None:
-            raise ValueError(f"terms {[t for t in terms if t in _S_TERMS]} need rssi_dbm")
+            raise InvalidValueError(f"terms {[t for t in terms if t in _S_TERMS]} need rssi_dbm")
         s = (np.asarray(rssi_dbm, dtype=float) - S_REF_DBM) / S_SCALE_DB
     else:
         s = np.zeros_like(r)
@@ -317,7 +323,7 @@ def locate_lm(
     if A.ndim == 2:
         A = np.broadcast_to(A, (n_e, *A.shape))
     if A.shape[:2] != (n_e, n_a):
-        raise ValueError(f"anchors_m shape {A.shape} does not match ranges_m shape {R.shape}")
+        raise InvalidValueError(f"anchors_m shape {A.shape} does not match ranges_m shape {R.shape}")
     dim = A.shape[2]
     w = np.isfinite(R).astype(float)
     if x0_m is None:
@@ -468,7 +474,7 @@ class RangeBiasModel:
     def from_dict(cls, d: dict) -> RangeBiasModel:
         check_dict(d, cls.kind)
         if len(d["terms"]) != len(d["coefficients_m"]):
-            raise ValueError("terms and coefficients_m differ in length")
+            raise InvalidValueError("terms and coefficients_m differ in length")
         basis_matrix(np.ones(1), np.zeros(1), d["terms"])  # validates names
         return cls(
             terms=list(d["terms"]),
@@ -517,7 +523,7 @@ class RangeBiasModel:
         """
         terms = list(terms)
         if nlos not in ("exclude", "keep", "raise"):
-            raise ValueError(f"nlos must be 'exclude', 'keep' or 'raise', got {nlos!r}")
+            raise InvalidValueError(f"nlos must be 'exclude', 'keep' or 'raise', got {nlos!r}")
         need = ["anchor_id", "measured_distance_m", "true_distance_m"]
         if _needs_rssi(terms):
             need.append("rx_power_dbm")

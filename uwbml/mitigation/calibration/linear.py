@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...errors import InvalidValueError
+
 __all__ = ["LinearRangeCalibration"]
 
 
@@ -40,14 +42,14 @@ class LinearRangeCalibration:
         x = np.asarray(true_distance_m, dtype=float).ravel()
         y = np.asarray(measured_distance_m, dtype=float).ravel()
         if x.shape != y.shape:
-            raise ValueError(f"true and measured distances differ in length: {x.shape} vs {y.shape}")
+            raise InvalidValueError(f"true and measured distances differ in length: {x.shape} vs {y.shape}")
         good = np.isfinite(x) & np.isfinite(y)
         if np.unique(x[good]).size < 2:
-            raise ValueError("the linear calibration needs measurements at two or more distinct true distances")
+            raise InvalidValueError("the linear calibration needs measurements at two or more distinct true distances")
         A = np.c_[x[good], np.ones(good.sum())]
         (p0, p1), *_ = np.linalg.lstsq(A, y[good], rcond=None)
         if not p0 > 0:
-            raise ValueError(f"fitted slope p0={p0:.4f} is not positive; the calibration data are degenerate")
+            raise InvalidValueError(f"fitted slope p0={p0:.4f} is not positive; the calibration data are degenerate")
         self.p0_, self.p1_ = float(p0), float(p1)
         return self
 

@@ -42,7 +42,7 @@ import pandas as pd
 from pydantic import BaseModel, ConfigDict, Field
 
 from ...config_files import read_yaml_mapping, validate_model
-from ...errors import ConfigError, DataValidationError, SchemaError
+from ...errors import ConfigError, DataValidationError, InvalidValueError, SchemaError
 from ._common import SCHEMA_VERSION, check_dict
 
 __all__ = [
@@ -295,9 +295,9 @@ def zscore_error_estimate(
     sd = np.asarray(ref_std_m, dtype=float)
     e = np.asarray(ref_error_m, dtype=float)
     if mu.ndim != 1 or mu.shape != sd.shape or mu.shape != e.shape or mu.size < 2:
-        raise ValueError("ref_mean_m, ref_std_m, ref_error_m must be 1-D of equal length >= 2")
+        raise InvalidValueError("ref_mean_m, ref_std_m, ref_error_m must be 1-D of equal length >= 2")
     if not np.all(sd > 0):
-        raise ValueError("ref_std_m must be > 0 (floor it, e.g. ZScoreCalibration min_std_m)")
+        raise InvalidValueError("ref_std_m must be > 0 (floor it, e.g. ZScoreCalibration min_std_m)")
     n = x.size
     out = {k: np.empty(n, dtype=float) for k in ("error_m", "z_i", "z_j")}
     out["i"] = np.empty(n, dtype=np.int64)
@@ -314,7 +314,7 @@ def zscore_error_estimate(
             k = np.clip(np.searchsorted(mu[order], x[a:b]), 1, mu.size - 1)
             two = np.c_[order[k - 1], order[k]]
         else:
-            raise ValueError(f"neighbours must be 'closest_z' or 'bracket', got {neighbours!r}")
+            raise InvalidValueError(f"neighbours must be 'closest_z' or 'bracket', got {neighbours!r}")
         swap = az[r, two][:, 0] > az[r, two][:, 1]
         two[swap] = two[swap][:, ::-1]
         i, j = two[:, 0], two[:, 1]

@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ...config_files import read_yaml_mapping
 from ...devices.profile import DeviceProfile
-from ...errors import ConfigError, SimulationError
+from ...errors import ConfigError, InvalidValueError, SimulationError
 from ...rng import RNGLike, as_generator, child_seed
 from ..links import LinkBatch
 from ..twr import SPEED_OF_LIGHT_M_S
@@ -149,11 +149,11 @@ def register_effect(cls: type[RangeEffect]) -> type[RangeEffect]:
     if not (isinstance(cls, type) and issubclass(cls, RangeEffect)):
         raise TypeError(f"register_effect expects a RangeEffect subclass, got {cls!r}")
     if not cls.name or not cls.name.isidentifier():
-        raise ValueError(f"{cls.__name__}.name must be a non-empty identifier, got {cls.name!r}")
+        raise InvalidValueError(f"{cls.__name__}.name must be a non-empty identifier, got {cls.name!r}")
     if not (isinstance(cls.Params, type) and issubclass(cls.Params, EffectParams)):
         raise TypeError(f"{cls.__name__}.Params must subclass EffectParams")
     if cls.name in _REGISTRY and _REGISTRY[cls.name] is not cls:
-        raise ValueError(
+        raise InvalidValueError(
             f"an effect named {cls.name!r} is already registered ({_REGISTRY[cls.name].__name__}); "
             "choose another name"
         )

@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 from pydantic import Field, model_validator
 
-from ...errors import SimulationError
+from ...errors import InvalidValueError, SimulationError
 from .base import EffectParams, RangeEffect, register_effect
 
 __all__ = [
@@ -142,9 +142,9 @@ class LevelBias(RangeEffect):
         @model_validator(mode="after")
         def _check(self):
             if len(self.knots_dbm) != len(self.values_m) or not self.knots_dbm:
-                raise ValueError("knots_dbm and values_m must be non-empty and of equal length")
+                raise InvalidValueError("knots_dbm and values_m must be non-empty and of equal length")
             if np.any(np.diff(self.knots_dbm) <= 0):
-                raise ValueError("knots_dbm must be strictly increasing")
+                raise InvalidValueError("knots_dbm must be strictly increasing")
             return self
 
     def apply(self, links, device, rng=None, *, state=None):
@@ -260,7 +260,7 @@ class TabulatedBias(RangeEffect):
         @model_validator(mode="after")
         def _check(self):
             if self.kind == "numeric" and len(self.means_m) != len(self.cuts) + 2:
-                raise ValueError(
+                raise InvalidValueError(
                     f"numeric tabulated_bias needs len(means_m) == len(cuts) + 2, got {len(self.means_m)} "
                     f"and {len(self.cuts)}"
                 )

@@ -8,7 +8,7 @@ import numpy as np
 from pydantic import Field
 
 from ...channel.ground import fresnel_reflection, ground_excess_delay_s
-from ...errors import DataValidationError
+from ...errors import DataValidationError, InvalidValueError
 from ..twr import SPEED_OF_LIGHT_M_S
 from .base import (
     EffectParams,
@@ -35,7 +35,7 @@ def gaussian_pulse_sigma_s(bandwidth_hz: float, bandwidth_definition_db: float =
     (0.53 ns for the DW1000's 499.2 MHz at -3 dB).
     """
     if bandwidth_hz <= 0 or bandwidth_definition_db <= 0:
-        raise ValueError("bandwidth_hz and bandwidth_definition_db must be > 0")
+        raise InvalidValueError("bandwidth_hz and bandwidth_definition_db must be > 0")
     return float(np.sqrt(bandwidth_definition_db * np.log(10.0) / 10.0) / (np.pi * bandwidth_hz))
 
 
@@ -79,9 +79,9 @@ def leading_edge_shift_s(
     delay = np.asarray(excess_delay_s, dtype=float).reshape(-1)
     g = np.broadcast_to(np.asarray(reflection, dtype=complex), delay.shape)
     if not 0 < threshold_fraction < 1:
-        raise ValueError(f"threshold_fraction must be in (0, 1), got {threshold_fraction}")
+        raise InvalidValueError(f"threshold_fraction must be in (0, 1), got {threshold_fraction}")
     if np.any(delay < 0) or np.any(~np.isfinite(delay)):
-        raise ValueError("excess_delay_s must be finite and >= 0")
+        raise InvalidValueError("excess_delay_s must be finite and >= 0")
     sig = float(pulse_sigma_s)
     dt = sig / samples_per_sigma
     t = np.arange(-6.0 * sig, 18.0 * sig + dt, dt)

@@ -12,7 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from ...config_files import format_validation_error
 from ...devices.profile import DeviceProfile
-from ...errors import ConfigError, DataValidationError, SimulationError
+from ...errors import ConfigError, DataValidationError, InvalidValueError, SimulationError
 from ...paths import config_dir
 from ..twr import SPEED_OF_LIGHT_M_S
 from .base import (
@@ -40,13 +40,13 @@ class RangeBiasTable(BaseModel):
     @model_validator(mode="after")
     def _consistent(self) -> RangeBiasTable:
         if self.units != {"rsl": "dBm", "bias": "cm"}:
-            raise ValueError(f"units must be {{rsl: dBm, bias: cm}}, got {self.units}")
+            raise InvalidValueError(f"units must be {{rsl: dBm, bias: cm}}, got {self.units}")
         r = np.asarray(self.rsl_dbm)
         if len(r) < 2 or not (np.all(np.diff(r) > 0) or np.all(np.diff(r) < 0)):
-            raise ValueError("rsl_dbm must be strictly monotonic with at least 2 points")
+            raise InvalidValueError("rsl_dbm must be strictly monotonic with at least 2 points")
         for key, row in self.bias_cm.items():
             if len(row) != len(r):
-                raise ValueError(f"bias_cm.{key} has {len(row)} values, rsl_dbm has {len(r)}")
+                raise InvalidValueError(f"bias_cm.{key} has {len(row)} values, rsl_dbm has {len(r)}")
         return self
 
     def row_m(self, key: str) -> np.ndarray:

@@ -48,6 +48,7 @@ import numpy as np
 import pandas as pd
 from pydantic import Field, model_validator
 
+from ...errors import InvalidValueError
 from .base import EffectParams, RangeEffect, register_effect
 from .fitted import hat_basis, link_covariate
 
@@ -77,7 +78,7 @@ def n_basis(mechanism: str, knots=(), knots_y=()) -> int:
         return len(knots)
     if mechanism == "spatial":
         return len(knots) * len(knots_y)
-    raise ValueError(f"unknown mechanism {mechanism!r}; expected one of {MECHANISMS}")
+    raise InvalidValueError(f"unknown mechanism {mechanism!r}; expected one of {MECHANISMS}")
 
 
 def _hat(x: np.ndarray, knots) -> np.ndarray:
@@ -145,7 +146,7 @@ def mechanism_basis(
         bx = _hat(x, knots)
         by = _hat(np.asarray(y, float), knots_y)
         return (bx[:, :, None] * by[:, None, :]).reshape(len(x), -1)
-    raise ValueError(f"unknown mechanism {mechanism!r}; expected one of {MECHANISMS}")
+    raise InvalidValueError(f"unknown mechanism {mechanism!r}; expected one of {MECHANISMS}")
 
 
 def region_levels(tag_x: np.ndarray, tag_y: np.ndarray, x_cuts=(), y_cuts=(), ellipse=None) -> np.ndarray:
@@ -185,7 +186,7 @@ def scope_levels(scope: str, values=None, *, tag_x=None, tag_y=None, regions: Ma
         return np.full(int(rows), "", dtype=object)
     if scope == "region":
         if regions is None:
-            raise ValueError("scope 'region' needs regions = {x_cuts: [...], y_cuts: [...]} or {ellipse: [cx, cy, ax, ay]}")
+            raise InvalidValueError("scope 'region' needs regions = {x_cuts: [...], y_cuts: [...]} or {ellipse: [cx, cy, ax, ay]}")
         return region_levels(tag_x, tag_y, regions.get("x_cuts", ()), regions.get("y_cuts", ()), regions.get("ellipse"))
     return pd.Series(values).astype(str).to_numpy(object)
 
@@ -226,22 +227,22 @@ class ScopedBias(RangeEffect):
         def _check(self):
             m = self.mechanism
             if m in ("scale", "drift", "step", "smooth", "level") and not self.covariate:
-                raise ValueError(f"mechanism {m!r} needs a covariate")
+                raise InvalidValueError(f"mechanism {m!r} needs a covariate")
             if m in ("smooth", "level", "spatial"):
                 for name, kn in (("knots", self.knots), ("knots_y", self.knots_y if m == "spatial" else [0.0])):
                     if not kn or np.any(np.diff(kn) <= 0):
-                        raise ValueError(f"{name} must be non-empty and strictly increasing for mechanism {m!r}")
+                        raise InvalidValueError(f"{name} must be non-empty and strictly increasing for mechanism {m!r}")
             k = n_basis(m, self.knots, self.knots_y)
             if len(self.default) != k:
-                raise ValueError(f"default has {len(self.default)} coefficients, mechanism {m!r} needs {k}")
+                raise InvalidValueError(f"default has {len(self.default)} coefficients, mechanism {m!r} needs {k}")
             bad = [lv for lv, c in self.coefficients.items() if len(c) != k]
             if bad:
-                raise ValueError(f"coefficients of level(s) {bad[:5]} do not have {k} values")
+                raise InvalidValueError(f"coefficients of level(s) {bad[:5]} do not have {k} values")
             if self.scope == "region" and not self.regions:
-                raise ValueError("scope 'region' needs regions = {x_cuts: [...], y_cuts: [...]} or {ellipse: [cx, cy, ax, ay]}")
+                raise InvalidValueError("scope 'region' needs regions = {x_cuts: [...], y_cuts: [...]} or {ellipse: [cx, cy, ax, ay]}")
             ell = (self.regions or {}).get("ellipse")
             if ell is not None and (len(ell) != 4 or min(ell[2], ell[3]) <= 0):
-                raise ValueError("regions.ellipse must be [cx, cy, ax, ay] with positive half-axes")
+                raise InvalidValueError("regions.ellipse must be [cx, cy, ax, ay] with positive half-axes")
             return self
 
     def apply(self, links, device, rng=None, *, state=None):
