@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InvalidValueError
-from .open_world import OpenWorldCase, TruthComponent
+from .open_world_core import OpenWorldCase, TruthComponent
 
 __all__ = ["check_case", "summarize_steps"]
 

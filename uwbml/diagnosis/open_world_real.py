@@ -20,7 +20,7 @@ import pandas as pd
 from uwbml.paths import data_root
 
 from ..errors import InvalidValueError
-from .open_world import (
+from .open_world_core import (
     _DRIFT_ACCEPT,
     _STEP_ACCEPT,
     OpenWorldCase,
