@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uwbml.metrics import error_stats
 from uwbml.mitigation.calibration.antenna_delay import (
     EXCHANGE_TIME_S,
     METRES_PER_DW_UNIT,
@@ -59,13 +60,7 @@ TRUE_UNITS = np.array(
 
 
 def _stats(err: np.ndarray) -> dict:
-    q1, q3 = np.percentile(err, [25, 75])
-    return {
-        "mean_m": float(err.mean()),
-        "mean_abs_m": float(np.abs(err).mean()),
-        "std_m": float(err.std()),
-        "iqr_m": float(q3 - q1),
-    }
+    return error_stats(err, ("mean_m", "mean_abs_m", "std_m", "iqr_m"))
 
 
 def _range_test(net, cal, n, devices=(0, 1)) -> dict[float, np.ndarray]:

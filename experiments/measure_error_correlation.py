@@ -37,12 +37,9 @@ CONFIG_NAME = "error_correlation.yaml"
 
 
 def _figure(rep: dict, path: Path) -> None:
-    import matplotlib
+    from uwbml.reporting import subplots
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    fig, ax = subplots(figsize=(6.4, 4.0))
     s_fine = np.linspace(0, 10, 200)
     for name, b in rep["sessions"].items():
         ax.plot(b["centre_m"], b["correlation"], "o-", ms=3, lw=0.8, alpha=0.6, label=name.replace("dynamic/", ""))
@@ -59,7 +56,6 @@ def _figure(rep: dict, path: Path) -> None:
     ax.legend(fontsize=6.5)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
-    plt.close(fig)
 
 
 def main(argv=None) -> int:

@@ -284,13 +284,10 @@ def target_check(rows: list[dict]) -> dict:
 
 
 def figures(rep: dict, out: Path) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from uwbml.reporting import subplots
 
     files = []
-    fig, ax = plt.subplots(figsize=(6, 4.5))
+    fig, ax = subplots(figsize=(6, 4.5))
     names = sorted({r["name"] for r in rep["tradeoff"]})
     for name in names:
         pts = sorted((r for r in rep["tradeoff"] if r["name"] == name), key=lambda r: r["lam"])
@@ -301,9 +298,8 @@ def figures(rep: dict, out: Path) -> list[str]:
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "fig_tradeoff.png", dpi=120)
-    plt.close(fig)
     files.append("fig_tradeoff.png")
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = subplots(1, 2, figsize=(10, 4))
     for lam, curve in rep["training_curves"]["anchor"].items():
         axes[0].plot([c["n_rows"] for c in curve], [c["val_reward"] for c in curve], "o-", label=f"lam={lam}")
         last = curve[-1]
@@ -319,7 +315,6 @@ def figures(rep: dict, out: Path) -> list[str]:
     axes[1].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "fig_training.png", dpi=120)
-    plt.close(fig)
     files.append("fig_training.png")
     return files
 

@@ -53,6 +53,7 @@ from ..features.cir_shape import (
     check_cir_frame,
     cir_level_features,
 )
+from ..reporting import jsonable
 from ..rng import RNGLike, as_generator
 from .cir_loop import resolve_overrides, run_cir_loop, sampling_floor
 from .cir_setup import (
@@ -64,7 +65,6 @@ from .cir_setup import (
     simulate_matching,
 )
 from .cir_twosample import classifier_test, wasserstein_table
-from .report import _jsonable
 
 __all__ = [
     "CIR_ALL_FEATURES",
@@ -523,4 +523,4 @@ def cir_level_report(
         "loop": {k: loop[k] for k in ("steps", "goal", "features", "stop_reason")} | {"sampling_floor": floor},
     }
     out["runtime_s"] = float(time.perf_counter() - t0)
-    return _jsonable(out)
+    return jsonable(out)

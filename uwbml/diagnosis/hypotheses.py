@@ -40,6 +40,7 @@ import numpy as np
 import pandas as pd
 
 from uwbml.channel.ground import ground_excess_delay_s
+from uwbml.io.labels import as_labels
 from uwbml.sim.effects.ground import gaussian_pulse_sigma_s, leading_edge_shift_s
 from uwbml.sim.effects.scoped import GROUP_SCOPES, mechanism_basis, n_basis, scope_levels
 
@@ -185,7 +186,7 @@ class Design:
         """Level label of every row under a grouping ``scope`` (``global``: one level)."""
         if scope in ("global", "region"):
             return np.full(self.n, "", dtype=object)
-        return scope_levels(scope, self.frame[scope].to_numpy())
+        return scope_levels(scope, self.frame[scope])  # the column itself: no str per row
 
     def codes(self, scope: str) -> tuple[np.ndarray, list[str]]:
         """Integer level code per row and the level labels."""
@@ -228,7 +229,7 @@ def _ground_shift_m(d: Design, gamma: float) -> np.ndarray:
     ha, ht, dh = d.num("anchor_z_m"), d.num("tag_z_m"), d.num("horizontal_distance_m")
     ok = np.isfinite(ha) & np.isfinite(ht) & np.isfinite(dh) & (ha > 0) & (ht > 0)
     out = np.zeros(d.n)
-    dev_col = d.frame["device"].astype(str).to_numpy() if "device" in d.frame.columns else np.full(d.n, "")
+    dev_col = as_labels(d.frame["device"]) if "device" in d.frame.columns else np.full(d.n, "")
     for dev in np.unique(dev_col[ok]):  # one pulse per device (a few), rows vectorised
         r = ok & (dev_col == dev)
         fc, sigma = _pulse(str(dev))

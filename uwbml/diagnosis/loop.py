@@ -44,6 +44,7 @@ from uwbml.io.derived import range_error_m
 from uwbml.rng import RNGLike, as_generator
 
 from ..errors import InvalidValueError
+from ..metrics import error_stats
 from .attribution import attribute, rival_evidence, structure_candidates
 from .hypotheses import (
     BACKFIT_FULL_PASSES,
@@ -79,13 +80,8 @@ CONFOUNDER_ROWS = 5000
 
 
 def metrics(err: np.ndarray) -> dict[str, float]:
-    """RMSE, MAE and 95th percentile of |err| (m)."""
-    e = np.asarray(err, dtype=float)
-    return {
-        "rmse_m": float(np.sqrt(np.mean(e**2))),
-        "mae_m": float(np.mean(np.abs(e))),
-        "p95_abs_m": float(np.quantile(np.abs(e), 0.95)),
-    }
+    """RMSE, MAE and 95th percentile of |err| (m), :func:`uwbml.metrics.error_stats`."""
+    return error_stats(err, ("rmse_m", "mae_m", "p95_abs_m"), finite_only=False)
 
 
 def model_effects(model: RangeModel) -> list[dict[str, Any]]:

@@ -44,6 +44,7 @@ import yaml
 from uwbml.config_files import read_yaml_mapping
 from uwbml.errors import ConfigError
 from uwbml.io.derived import derived_columns
+from uwbml.io.labels import as_labels
 from uwbml.sim.effects import apply_effects, build_effects
 from uwbml.sim.links import LinkBatch
 
@@ -182,7 +183,7 @@ def _links(df: pd.DataFrame, cov: pd.DataFrame) -> LinkBatch:
         return pd.to_numeric(df[name], errors="coerce").to_numpy(float) if name in df.columns else np.full(n, np.nan)
 
     def txt(name, default):
-        return df[name].astype(str).to_numpy() if name in df.columns else np.full(n, default)
+        return as_labels(df[name]) if name in df.columns else np.full(n, default)  # shared strings (issue 16)
 
     a = np.stack([num("anchor_x_m"), num("anchor_y_m"), num("anchor_z_m")], 1)
     t = np.stack([num("tag_x_m"), num("tag_y_m"), num("tag_z_m")], 1)
@@ -221,7 +222,7 @@ def _model_offsets(model: RangeModel, df: pd.DataFrame, covariates, simulated, r
     if len(cov) != n:
         raise InvalidValueError(f"covariates have {len(cov)} rows, the frame {n}")
     effects = build_effects(list(model.effects))
-    dev_col = df["device"].astype(str).to_numpy() if "device" in df.columns else np.full(n, model.device or FALLBACK_DEVICE)
+    dev_col = as_labels(df["device"]) if "device" in df.columns else np.full(n, model.device or FALLBACK_DEVICE)
     out = np.zeros(n)
     for dev_id in np.unique(dev_col):  # one call per device (a few)
         rows = np.flatnonzero(dev_col == dev_id)

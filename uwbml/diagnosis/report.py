@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 from pathlib import Path
@@ -14,6 +13,7 @@ import pandas as pd
 
 from uwbml.io.derived import derived_columns
 
+from ..reporting import jsonable
 from .structure import _expand_diag
 
 __all__ = ["write_diagnosis_report", "REPORT_KEYS"]
@@ -36,23 +36,6 @@ def _column(df: pd.DataFrame, name: str) -> pd.Series:
         if name in ex.columns:
             return ex[name]
     return pd.Series(np.nan, index=df.index)
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return [_jsonable(v) for v in x.tolist()]
-    if isinstance(x, (np.bool_, bool)):
-        return bool(x)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    return x
 
 
 def _fmt(v: Any) -> str:
@@ -124,7 +107,7 @@ def _markdown(rep: dict[str, Any], figures: list[str]) -> str:
               "`uwbml diagnose DATA --model model.yaml` starts from it and `uwbml simulate` runs it.", ""]
     for m in rep.get("model_effects", []):
         label = f" (label `{m['label']}`)" if m.get("label") else ""
-        lines.append(f"- `{m['name']}`{label}: `{json.dumps(_jsonable(m.get('params', {})))[:300]}`")
+        lines.append(f"- `{m['name']}`{label}: `{json.dumps(jsonable(m.get('params', {})))[:300]}`")
     for n in rep.get("notes", []):
         lines.append(f"- note: {n}")
     if "cir_level" in rep:
@@ -176,7 +159,7 @@ def _cir_markdown(c: dict[str, Any]) -> str:
         floor = loop.get("sampling_floor") or {}
         if floor:
             out += ["", f"Sampling floor (a perfect simulator on the same held-out sessions): "
-                    f"`{json.dumps(_jsonable({k: v for k, v in floor.items() if not isinstance(v, dict)}))[:300]}`"]
+                    f"`{json.dumps(jsonable({k: v for k, v in floor.items() if not isinstance(v, dict)}))[:300]}`"]
         if loop.get("stop_reason"):
             out += ["", f"Stopped: {loop['stop_reason']}"]
     sens = c.get("sensitivity") or []
@@ -187,7 +170,7 @@ def _cir_markdown(c: dict[str, Any]) -> str:
             out.append(f"| {r.get('parameter')} | {_fmt(r.get('improvement'))} | {_fmt(r.get('effect'))} | "
                        f"{r.get('best_value')} |")
     if c.get("overrides") is not None:
-        out += ["", f"Fitted overrides: `{json.dumps(_jsonable(c['overrides']))[:400]}`"]
+        out += ["", f"Fitted overrides: `{json.dumps(jsonable(c['overrides']))[:400]}`"]
     return "\n".join(out) + "\n"
 
 
@@ -301,7 +284,7 @@ def write_diagnosis_report(report: dict[str, Any], out_dir: str | os.PathLike, d
         skipped = None
     except MissingExtraError as exc:  # the report stands without its figures; it says why
         figures, skipped = [], str(exc)
-    payload = _jsonable({k: v for k, v in report.items() if not k.startswith("_")})
+    payload = jsonable({k: v for k, v in report.items() if not k.startswith("_")})
     if figures:
         payload["figures"] = figures
     if skipped:

@@ -13,6 +13,7 @@ import pandas as pd
 from ..channel.link import ChannelConfig
 from ..devices import get_device
 from ..features import cir_statistics
+from ..metrics import error_stats as _error_stats
 from ..mitigation.calibration import LinearRangeCalibration
 from ..sim.config import SimulationConfig
 from ..sim.links import LinkBatch
@@ -60,9 +61,9 @@ def p2_errors(device, condition: str, *, seed: int, n_positions: int = 12, repea
 
 
 def error_stats(errors: np.ndarray) -> tuple[float, float, float]:
-    """(mean, std, IQR) in metres."""
-    q75, q25 = np.percentile(errors, [75, 25])
-    return float(np.mean(errors)), float(np.std(errors)), float(q75 - q25)
+    """(mean, std, IQR) in metres (:func:`uwbml.metrics.error_stats`)."""
+    s = _error_stats(errors, ("mean_m", "std_m", "iqr_m"))
+    return s["mean_m"], s["std_m"], s["iqr_m"]
 
 
 def p3_mixture() -> tuple[tuple[str, float], ...]:

@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from ..reporting import jsonable
+
 __all__ = ["METHODS", "SUMMARY_METHODS", "summarise_seeds", "write_report", "write_summary"]
 
 #: methods in table order
@@ -17,18 +19,6 @@ METHODS = ("none", "constant", "sklearn_rf", "model", "default", "adapted", "ada
 
 def _f(x: Any, fmt: str = ".3f") -> str:
     return "" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, fmt)
-
-
-def _clean(o: Any) -> Any:
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
-    if isinstance(o, (np.floating, float)):
-        return None if not math.isfinite(float(o)) else float(o)
-    if isinstance(o, np.integer):
-        return int(o)
-    return o
 
 
 def _heatmaps(report: dict, out: Path) -> list[str]:
@@ -74,7 +64,7 @@ def _heatmaps(report: dict, out: Path) -> list[str]:
 
 def write_report(report: dict, out: Path) -> None:
     """Write the three outputs (JSON with NaN as null)."""
-    report = _clean(report)
+    report = jsonable(report)
     from ..extras import MissingExtraError
 
     try:
@@ -200,7 +190,7 @@ def _summary_figure(summary: dict, out: Path) -> list[str]:
 
 def write_summary(reports: list[dict], out: Path) -> dict[str, Any]:
     """``summary.json`` / ``summary.md`` (and the figure) of runs over several split seeds."""
-    s = _clean(summarise_seeds(reports))
+    s = jsonable(summarise_seeds(reports))
     from ..extras import MissingExtraError
 
     try:

@@ -57,6 +57,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ..config_files import read_yaml_mapping, validate_model
 from ..errors import ConfigError, InvalidValueError
+from ..reporting import jsonable
 from ..rng import child_seed
 from .cross_platform_data import (
     CampaignSpec,
@@ -816,9 +817,10 @@ def _pct(x) -> str:
 
 
 def _heatmaps(matrix: list, devices: list, fig_dir: Path) -> list[str]:
-    from .plots import _plt
+    from ..extras import require
+    from ..reporting import subplots
 
-    plt = _plt()
+    require("matplotlib", "the cross-platform heatmaps")
     from matplotlib.colors import TwoSlopeNorm
 
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -831,7 +833,7 @@ def _heatmaps(matrix: list, devices: list, fig_dir: Path) -> list[str]:
             for j, b in enumerate(devices):
                 if (a, b) in cells:
                     grid[i, j] = cells[(a, b)]["reduction"]
-        fig, ax = plt.subplots(figsize=(5.2, 4.4))
+        fig, ax = subplots(figsize=(5.2, 4.4))
         im = ax.imshow(np.clip(grid, -1.0, 0.6), cmap="RdYlGn", norm=TwoSlopeNorm(vmin=-1.0, vcenter=0.0, vmax=0.6))
         for i in range(len(devices)):
             for j in range(len(devices)):
@@ -849,7 +851,6 @@ def _heatmaps(matrix: list, devices: list, fig_dir: Path) -> list[str]:
         fig.tight_layout()
         fn = f"heatmap_{name}.png"
         fig.savefig(fig_dir / fn, dpi=110)
-        plt.close(fig)
         files.append(f"figures/{fn}")
     return files
 
@@ -977,20 +978,6 @@ def _markdown(rep: dict, devices: list) -> str:
     return "\n".join(L)
 
 
-def _json_safe(x):
-    if isinstance(x, dict):
-        return {str(k): _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        return None if not np.isfinite(x) else float(x)
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
-
-
 def run_evaluation(config_path: str | Path, out_dir: str | Path, *, quick: bool = False, progress: bool = True) -> dict:
     """Run the cross-platform evaluation and write ``report.json``, ``report.md`` and heatmaps.
 
@@ -1086,7 +1073,7 @@ def _run(config_path, out_dir, *, quick: bool, progress: bool) -> dict:
     figs = _heatmaps(matrix, devices, out / "figures")
     report["figures"] = figs
     report["runtime_s"]["total"] = time.perf_counter() - t_start
-    report = _json_safe(report)
+    report = jsonable(report)
     (out / "report.json").write_text(json.dumps(report, indent=1))
     (out / "report.md").write_text(_markdown(report, devices))
     return report

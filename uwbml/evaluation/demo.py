@@ -26,6 +26,7 @@ import pandas as pd
 
 from ..devices import get_device
 from ..io import read_dataset
+from ..metrics import error_stats
 from ..mitigation.calibration import LinearRangeCalibration
 from ..sim.config import SimulationConfig
 from ..sim.simulator import run_simulation
@@ -67,8 +68,7 @@ def _errors(df: pd.DataFrame) -> np.ndarray:
 
 
 def _stats(e: np.ndarray) -> dict:
-    q75, q25 = np.percentile(e, [75, 25])
-    return {"n": int(len(e)), "mean_m": float(np.mean(e)), "std_m": float(np.std(e)), "iqr_m": float(q75 - q25)}
+    return error_stats(e, ("n", "mean_m", "std_m", "iqr_m"))
 
 
 def _run(name, scene, devices, seed, repeats, out, progress, **kw) -> pd.DataFrame:

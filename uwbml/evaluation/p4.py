@@ -43,6 +43,7 @@ import numpy as np
 
 from ..labeling import LABEL_AMBIGUOUS, LABEL_NLOS, choose_bandwidth, kde_labels, labelling_scores
 from ..localization import position_error_bound, subset_residuals
+from ..metrics import error_stats
 from ..mitigation.nlos import chen_weighted, los_only, no_mitigation, p4_mitigation
 from ..rng import as_generator
 from .p4_data import MeasurementDatabase, p4_anchors, p4_grid, sample_links
@@ -144,9 +145,7 @@ def _acc(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
 
 
 def _stats(err: np.ndarray) -> dict[str, float]:
-    e = err[np.isfinite(err)]
-    return {"mean_m": float(e.mean()), "std_m": float(e.std()), "p95_m": float(np.quantile(e, 0.95)),
-            "n": int(e.size), "failed": int((~np.isfinite(err)).sum())}
+    return error_stats(err, ("mean_m", "std_m", "p95_m", "n", "failed"))
 
 
 def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.33, seed: int = 0,
@@ -352,11 +351,7 @@ def p4_figures(key: str, r: dict, out_dir) -> list[str]:
     Returns the written paths (relative to ``out_dir``)."""
     from pathlib import Path
 
-    from ..extras import require
-
-    matplotlib = require("matplotlib", "the P4 figures")
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ..reporting import subplots
 
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
@@ -368,9 +363,8 @@ def p4_figures(key: str, r: dict, out_dir) -> list[str]:
         fig.tight_layout()
         name = f"figures/{key}_{tag}.png"
         fig.savefig(out / name, dpi=90)
-        plt.close(fig)
         return name
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), sharex=True)
+    fig, axes = subplots(1, 2, figsize=(10, 3.5), sharex=True)
     for n, b in r["bandwidths"].items():
         hs = [c["h"] for c in b["curve"]]
         axes[0].plot(hs, [np.mean(c["acc_balanced"]) for c in b["curve"]], label=f"N={n}")
@@ -384,7 +378,7 @@ def p4_figures(key: str, r: dict, out_dir) -> list[str]:
     fig.suptitle(f"{key}: residual self-labelling vs bandwidth (P4 Fig. 6)")
     paths.append(save(fig, "bandwidth"))
 
-    fig, ax = plt.subplots(figsize=(8, 3.5))
+    fig, ax = subplots(figsize=(8, 3.5))
     ns = sorted({x["N"] for x in r["rf"]})
     combos = [("p4", "ambiguous"), ("p4", "heldout_scene"), ("cir_resid", "heldout_scene")]
     w = 0.13
@@ -402,7 +396,7 @@ def p4_figures(key: str, r: dict, out_dir) -> list[str]:
     ax.set_title(f"{key}: self-trained forest (P4 Fig. 7: LOS > 95 %, NLOS > 90 %)")
     paths.append(save(fig, "rf_accuracy"))
 
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.5), sharey=True)
+    fig, axes = subplots(1, 3, figsize=(12, 3.5), sharey=True)
     methods = ["none", "chen", "p4", "p4_cir_resid", "p4_oracle"]
     for ax, q in zip(axes, (0.0, 0.3, 0.5), strict=True):
         rows = [x for x in r["localization"] if x["Q"] == q and x.get("eval", "heldout_scene") == "heldout_scene"]

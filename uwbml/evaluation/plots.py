@@ -1,4 +1,4 @@
-"""Report figures (matplotlib, imported lazily, Agg backend)."""
+"""Report figures (matplotlib, imported lazily; object-oriented figures: the backend is left alone)."""
 
 from __future__ import annotations
 
@@ -6,31 +6,21 @@ from pathlib import Path
 
 import numpy as np
 
+from ..reporting import subplots
+
 __all__ = ["demo_figures"]
-
-
-def _plt():
-    from ..extras import require
-
-    matplotlib = require("matplotlib", "the figures")
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def demo_figures(frames: dict, cals: dict, mixed, fig_dir: Path) -> list[str]:
     """Error distributions, error vs distance, example CIRs; returns file names."""
     from ..devices import get_device
 
-    plt = _plt()
     fig_dir = Path(fig_dir)
     files = []
     devices = list(cals)
     conds = list(frames)
     # 1. error distributions per device and condition
-    fig, axes = plt.subplots(1, len(devices), figsize=(4 * len(devices), 4), sharey=True)
+    fig, axes = subplots(1, len(devices), figsize=(4 * len(devices), 4), sharey=True)
     for ax, dev in zip(np.atleast_1d(axes), devices, strict=True):
         data = []
         for c in conds:
@@ -43,9 +33,9 @@ def demo_figures(frames: dict, cals: dict, mixed, fig_dir: Path) -> list[str]:
     np.atleast_1d(axes)[0].set_ylabel("ranging error after P2 calibration (m)")
     fig.suptitle("Simulated ranging error per device and obstruction (P2 line, 1-10 m)")
     fig.tight_layout()
-    files.append(_save(fig, fig_dir / "error_distributions.png", plt))
+    files.append(_save(fig, fig_dir / "error_distributions.png"))
     # 2. error vs distance
-    fig, axes = plt.subplots(1, len(conds), figsize=(4 * len(conds), 3.6), sharey=False)
+    fig, axes = subplots(1, len(conds), figsize=(4 * len(conds), 3.6), sharey=False)
     for ax, c in zip(np.atleast_1d(axes), conds, strict=True):
         for dev in devices:
             sub = frames[c][frames[c]["device"] == dev]
@@ -58,9 +48,9 @@ def demo_figures(frames: dict, cals: dict, mixed, fig_dir: Path) -> list[str]:
     np.atleast_1d(axes)[0].set_ylabel("median error (m)")
     np.atleast_1d(axes)[0].legend(fontsize=8)
     fig.tight_layout()
-    files.append(_save(fig, fig_dir / "error_vs_distance.png", plt))
+    files.append(_save(fig, fig_dir / "error_vs_distance.png"))
     # 3. example CIRs per device (LOS and human at ~5 m), aligned to the detected TOA
-    fig, axes = plt.subplots(len(devices), 1, figsize=(8, 2.4 * len(devices)))
+    fig, axes = subplots(len(devices), 1, figsize=(8, 2.4 * len(devices)))
     for ax, dev in zip(np.atleast_1d(axes), devices, strict=True):
         prof = get_device(dev)
         for c, col in (("los", "C0"), ("human", "C3")):
@@ -78,11 +68,10 @@ def demo_figures(frames: dict, cals: dict, mixed, fig_dir: Path) -> list[str]:
         ax.legend(fontsize=7, loc="upper right")
     np.atleast_1d(axes)[-1].set_xlabel("time from detected first path (ns)")
     fig.tight_layout()
-    files.append(_save(fig, fig_dir / "example_cirs.png", plt))
+    files.append(_save(fig, fig_dir / "example_cirs.png"))
     return files
 
 
-def _save(fig, path: Path, plt) -> str:
+def _save(fig, path: Path) -> str:
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path.name

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from .derived import DERIVED_COLUMNS, derived_columns, range_error_m
 from .kinds import magnitude_cir_rows, range_only_datasets
+from .labels import as_labels
 from .parquet import (
     DIAG_TYPE,
     MANIFEST_NAME,
@@ -62,6 +63,7 @@ __all__ = [
     "validate_table",
     "validated_table",
     "DIAG_TYPE",
+    "as_labels",
     "MANIFEST_NAME",
     "diag_arrow",
     "ROW_GROUP_SIZE",

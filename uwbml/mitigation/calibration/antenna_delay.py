@@ -58,6 +58,7 @@ from ...errors import (
     SchemaError,
 )
 from ...paths import config_dir
+from ...reporting import jsonable
 from ...rng import RNGLike, as_generator
 from ...sim.delay_network import SimulatedDelayNetwork
 from ...sim.twr import DW1000_TIMESTAMP_LSB_S, SPEED_OF_LIGHT_M_S
@@ -318,7 +319,7 @@ class AntennaDelayCalibration:
                     strict=True,
                 )
             ],
-            "info": _jsonable(self.info),
+            "info": jsonable(self.info),
         }
 
     @classmethod
@@ -332,18 +333,6 @@ class AntennaDelayCalibration:
             method=d.get("method", "unknown"),
             info=dict(d.get("info", {})),
         )
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, Mapping):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple, np.ndarray)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (np.floating, float)):
-        return float(x)
-    return x
 
 
 # ---- Algorithm 1: distance sampling ----------------------------------------------------

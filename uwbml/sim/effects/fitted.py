@@ -32,6 +32,7 @@ import pandas as pd
 from pydantic import Field, model_validator
 
 from ...errors import InvalidValueError, SimulationError
+from ...io.labels import as_labels
 from .base import EffectParams, RangeEffect, register_effect
 
 __all__ = [
@@ -89,7 +90,10 @@ def link_covariate(links, device, name: str) -> np.ndarray:
 
     cov = (links.extra or {}).get("covariates")
     if isinstance(cov, pd.DataFrame) and name in cov.columns:
-        return cov[name].to_numpy()
+        col = cov[name]
+        if isinstance(col.dtype, pd.StringDtype):  # labels kept in Arrow: one str per distinct value
+            return as_labels(col)
+        return col.to_numpy()
     own = (links.extra or {}).get(name)
     if isinstance(own, np.ndarray) and own.shape == (len(links),):  # set by the simulator (simulated_error_m)
         return own

@@ -49,6 +49,7 @@ import pandas as pd
 from pydantic import Field, model_validator
 
 from ...errors import InvalidValueError
+from ...io.labels import as_labels
 from .base import EffectParams, RangeEffect, register_effect
 from .fitted import hat_basis, link_covariate
 
@@ -188,7 +189,7 @@ def scope_levels(scope: str, values=None, *, tag_x=None, tag_y=None, regions: Ma
         if regions is None:
             raise InvalidValueError("scope 'region' needs regions = {x_cuts: [...], y_cuts: [...]} or {ellipse: [cx, cy, ax, ay]}")
         return region_levels(tag_x, tag_y, regions.get("x_cuts", ()), regions.get("y_cuts", ()), regions.get("ellipse"))
-    return pd.Series(values).astype(str).to_numpy(object)
+    return as_labels(values)  # astype(str), one string per distinct level
 
 
 def _lookup(levels: np.ndarray, table: Mapping[str, object], default):
