@@ -295,7 +295,7 @@ def test_manifest_errors(tmp_path):
 # ---- diag kept in Arrow (read_parquet(diag="arrow"), issue 16) ------------------------------
 def test_diag_arrow_form_gives_the_numbers_of_the_dict_form(tmp_path):
     from uwbml.diagnosis.open_world import diag_values
-    from uwbml.diagnosis.structure import _expand_diag
+    from uwbml.diagnosis.structure import expand_diag
     from uwbml.features.cir_shape import diag_values as diag_column
     from uwbml.features.diagnostics import register_values
     from uwbml.io import diag_arrow
@@ -311,7 +311,7 @@ def test_diag_arrow_form_gives_the_numbers_of_the_dict_form(tmp_path):
     pd.testing.assert_frame_equal(dicts.drop(columns="diag"), arrow.drop(columns="diag"))
     for sl in (slice(None), slice(5, 23)):  # a slice of an Arrow map keeps its parent's keys: must not leak
         a, b = dicts.iloc[sl].reset_index(drop=True), arrow.iloc[sl].reset_index(drop=True)
-        pd.testing.assert_frame_equal(_expand_diag(a["diag"]), _expand_diag(b["diag"]))
+        pd.testing.assert_frame_equal(expand_diag(a["diag"]), expand_diag(b["diag"]))
         for key in ("RXPACC", "humidity_pct", "absent"):
             np.testing.assert_array_equal(diag_values(a["diag"], key), diag_values(b["diag"], key))
             np.testing.assert_array_equal(diag_column(a, key), diag_column(b, key))

@@ -65,7 +65,7 @@ from .cir_estimators import (
     median_delay_profile,
     pulse_energy_ns,
 )
-from .cir_setup import CirSetup, _sim_conditions
+from .cir_setup import CirSetup, sim_conditions
 
 __all__ = [
     "CirCandidate",
@@ -515,7 +515,7 @@ def _fit_centre(ctx):
 def _searched(key: str, values: Sequence[Any], features: Sequence[str]):
     def fit(ctx):
         if "@nlos" in key or key == "condition_map.nlos":
-            if "nlos" not in set(_sim_conditions(ctx.frame)):
+            if "nlos" not in set(sim_conditions(ctx.frame)):
                 return None  # no measured 'nlos' rows: nothing to fit
         cur = ctx.setup.get(key, ctx.device_id)
         v, _ = search_parameter(ctx, key, values, features)

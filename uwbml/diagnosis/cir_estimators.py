@@ -29,7 +29,7 @@ import pandas as pd
 from ..devices import DeviceProfile, get_device
 from ..errors import InvalidValueError
 from ..features.cir_shape import check_cir_frame, diag_values
-from .cir_setup import CirSetup, _sim_conditions
+from .cir_setup import CirSetup, sim_conditions
 
 __all__ = [
     "CHANNEL_CENTRE_HZ",
@@ -189,7 +189,7 @@ def estimate_pulse_template(
     """
     check_cir_frame(frame)
     setup = setup or CirSetup()
-    sim_cond = np.array([setup.condition_map.get(c, c) for c in _sim_conditions(frame)])
+    sim_cond = np.array([setup.condition_map.get(c, c) for c in sim_conditions(frame)])
     sub = frame[np.isin(sim_cond, list(conditions))]
     if len(sub) < min_rows:
         raise InvalidValueError(f"estimate_pulse_template: {len(sub)} rows of condition(s) {list(conditions)}; need {min_rows}")
@@ -276,7 +276,7 @@ def estimate_first_path_quantiles(
     from ..sim.cir import crossing_lead_taps
 
     setup = setup or CirSetup()
-    sim_cond = np.array([setup.condition_map.get(c, c) for c in _sim_conditions(frame)])
+    sim_cond = np.array([setup.condition_map.get(c, c) for c in sim_conditions(frame)])
     fp = frame["fp_index"].to_numpy(dtype=float)[np.isin(sim_cond, list(conditions))]
     if fp.size < 10:
         raise InvalidValueError(f"estimate_first_path_quantiles: {fp.size} rows of condition(s) {list(conditions)}; need 10")

@@ -61,7 +61,7 @@ from .cir_setup import (
     DEFAULT_PARAMETERS,
     CirParameter,
     CirSetup,
-    _sim_conditions,
+    sim_conditions,
     simulate_matching,
 )
 from .cir_twosample import classifier_test, wasserstein_table
@@ -201,7 +201,7 @@ def _score(meas_feats, frame, setup, rng) -> float:
 
 
 def _applicable(params, setup, frame) -> list[CirParameter]:
-    conds = set(_sim_conditions(frame))
+    conds = set(sim_conditions(frame))
     out = []
     for p in params:
         if (".@nlos" in p.key or p.key == "condition_map.nlos") and "nlos" not in conds:
@@ -307,7 +307,7 @@ def split_sessions(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     in a condition, its rows go to both halves.
     """
     sess = frame["session"].astype(str).to_numpy() if "session" in frame.columns else np.full(len(frame), "s")
-    cond = _sim_conditions(frame)
+    cond = sim_conditions(frame)
     first = pd.DataFrame({"s": sess, "c": cond}).drop_duplicates("s")
     fit_s, test_s = set(), set()
     for _, g in first.groupby("c"):

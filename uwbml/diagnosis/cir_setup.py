@@ -26,7 +26,7 @@ from ..errors import InvalidValueError
 from ..paths import config_dir
 from ..rng import RNGLike, as_generator
 
-__all__ = ["DEFAULT_CONDITION_MAP", "DEFAULT_PARAMETERS", "CirParameter", "CirSetup", "simulate_matching"]
+__all__ = ["sim_conditions", "DEFAULT_CONDITION_MAP", "DEFAULT_PARAMETERS", "CirParameter", "CirSetup", "simulate_matching"]
 
 #: measured condition label -> simulator condition (``los`` or a material of
 #: ``configs/obstacles/materials.yaml``).  ``nlos`` -> ``drywall``: in the
@@ -156,7 +156,8 @@ class CirSetup:
         return s
 
 
-def _sim_conditions(frame: pd.DataFrame) -> np.ndarray:
+def sim_conditions(frame: pd.DataFrame) -> np.ndarray:
+    """The measured condition of every row: ``condition``, else ``los``/``nlos`` from ``los``, else all ``los``."""
     if "condition" in frame.columns and frame["condition"].notna().all():
         return frame["condition"].astype(str).to_numpy()
     if "los" in frame.columns and frame["los"].notna().all():
@@ -240,7 +241,7 @@ def simulate_matching(
         return np.c_[frame[f"{prefix}_x_m"].to_numpy(dtype=float), frame[f"{prefix}_y_m"].to_numpy(dtype=float),
                      np.where(np.isfinite(z), z, setup.height_m)]
 
-    label = _sim_conditions(frame)
+    label = sim_conditions(frame)
     sim_cond = pd.Series(label).map(lambda c: setup.condition_map.get(c, c)).to_numpy().astype(str)
     n = len(frame)
     ids = lambda col, default: frame[col].astype(str).to_numpy() if col in frame.columns else np.full(n, default)  # noqa: E731

@@ -49,7 +49,7 @@ from uwbml.sim.effects import apply_effects, build_effects
 from uwbml.sim.links import LinkBatch
 
 from ..errors import InvalidValueError
-from .structure import _expand_diag, _is_scalar_column
+from .structure import expand_diag, is_scalar_column
 
 __all__ = ["RangeModel", "load_range_model", "model_covariates", "predict_offsets", "resimulate"]
 
@@ -158,10 +158,10 @@ def load_range_model(path: str | Path) -> RangeModel:
 def model_covariates(df: pd.DataFrame) -> pd.DataFrame:
     """The covariates fitted effects may read: scalar columns, derived geometry, ``diag.*``,
     ``time_in_session_s``; indexed 0..n-1."""
-    scalar = [c for c in df.columns if c != "diag" and _is_scalar_column(df[c])]
+    scalar = [c for c in df.columns if c != "diag" and is_scalar_column(df[c])]
     parts = [df[scalar].reset_index(drop=True), derived_columns(df).reset_index(drop=True)]
     if "diag" in df.columns:
-        parts.append(_expand_diag(df["diag"]).reset_index(drop=True))
+        parts.append(expand_diag(df["diag"]).reset_index(drop=True))
     out = pd.concat(parts, axis=1)
     out = out.loc[:, ~out.columns.duplicated(keep="last")]
     if "time_s" in out.columns:

@@ -14,7 +14,7 @@ import pandas as pd
 from uwbml.io.derived import derived_columns
 
 from ..reporting import jsonable
-from .structure import _expand_diag
+from .structure import expand_diag
 
 __all__ = ["write_diagnosis_report", "REPORT_KEYS"]
 
@@ -32,7 +32,7 @@ def _column(df: pd.DataFrame, name: str) -> pd.Series:
     if name in d.columns:
         return d[name]
     if name.startswith("diag.") and "diag" in df.columns:
-        ex = _expand_diag(df["diag"])
+        ex = expand_diag(df["diag"])
         if name in ex.columns:
             return ex[name]
     return pd.Series(np.nan, index=df.index)

@@ -33,7 +33,7 @@ from uwbml.rng import RNGLike, as_generator
 
 from ..errors import InvalidValueError
 
-__all__ = ["candidate_covariates", "cv_groups", "rank_covariates", "rank_structure", "MAX_BINS", "SHRINK_ROWS",
+__all__ = ["expand_diag", "is_scalar_column", "candidate_covariates", "cv_groups", "rank_covariates", "rank_structure", "MAX_BINS", "SHRINK_ROWS",
            "STRUCTURE_COLUMNS"]
 
 #: most quantile bins of a numeric covariate (about 3 % of the rows each)
@@ -67,7 +67,7 @@ _GEOMETRY = frozenset(DERIVED_COLUMNS) - {"range_error_m"}
 _COLUMNS = ["covariate", "kind", "r2_oos", "null_mean", "null_p95", "p_value", "n_rows", "explains"]
 
 
-def _expand_diag(diag: pd.Series) -> pd.DataFrame:
+def expand_diag(diag: pd.Series) -> pd.DataFrame:
     """``diag`` map column (dicts or lists of (key, value) pairs) as ``diag.<KEY>`` columns.
 
     Columns in the order the keys first appear (row by row); a key a row lacks is NaN.
@@ -104,7 +104,8 @@ def _expand_diag(diag: pd.Series) -> pd.DataFrame:
     return pd.DataFrame(cols, index=diag.index)
 
 
-def _is_scalar_column(s: pd.Series) -> bool:
+def is_scalar_column(s: pd.Series) -> bool:
+    """Whether a column holds scalars (not lists, dicts or arrays per row)."""
     if not pd.api.types.is_object_dtype(s.dtype):
         return True
     first = s.dropna()
@@ -154,7 +155,7 @@ def candidate_covariates(
     for name in df.columns:
         if name in never or name.startswith(_NEVER_PREFIXES):
             excluded[name] = "target, measurement, array or pipeline output"
-        elif not _is_scalar_column(df[name]):
+        elif not is_scalar_column(df[name]):
             excluded[name] = "not a scalar column"
         else:
             parts[name] = df[name]
@@ -163,7 +164,7 @@ def candidate_covariates(
         if name in _GEOMETRY and name not in never:
             parts[name] = derived[name]  # fills NaN true distance from geometry
     if "diag" in df.columns and "diag" not in set(exclude):
-        for name, col in _expand_diag(df["diag"]).items():
+        for name, col in expand_diag(df["diag"]).items():
             if name not in never:
                 parts[name] = col
     if ("time_in_session_s" not in parts and "time_s" in df.columns and "session" in df.columns

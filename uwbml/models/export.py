@@ -38,7 +38,7 @@ import numpy as np
 
 from ..errors import InvalidValueError, UwbmlError
 from .persistence import file_sha256
-from .predictor import HEADS, Predictor, _positive_column
+from .predictor import HEADS, Predictor, positive_column
 
 __all__ = [
     "PARITY_ATOL",
@@ -102,7 +102,7 @@ def _sklearn_to_onnx(est: Any, n_features: int, head: str):
 
     graph = model.graph
     prob_name = [o.name for o in graph.output if o.name != "label"][0]
-    col = _positive_column(est)
+    col = positive_column(est)
     idx = helper.make_tensor("nlos_col_idx", TensorProto.INT64, [1], [col])
     graph.initializer.append(idx)
     graph.node.append(
@@ -209,7 +209,7 @@ def onnx_parity(est: Any, head: str, onnx_path: Path, X: np.ndarray) -> float:
     )
     got = sess.run(None, {"input": X})[0].reshape(len(X))
     if head == "classifier":
-        want = est.predict_proba(X)[:, _positive_column(est)]
+        want = est.predict_proba(X)[:, positive_column(est)]
     else:
         want = np.asarray(est.predict(X)).reshape(len(X))
     return float(np.max(np.abs(got.astype(np.float64) - want.astype(np.float64))))

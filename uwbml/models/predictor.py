@@ -46,7 +46,7 @@ from .persistence import (
     save_estimator,
 )
 
-__all__ = [
+__all__ = ["positive_column",
     "METADATA_NAME",
     "PRED_COLUMNS",
     "PRED_STATUS",
@@ -213,7 +213,8 @@ def _representation_from_state(name: str, state: dict) -> Any:
     return type(make_representation(name)).from_state(state)
 
 
-def _positive_column(est: Any) -> int:
+def positive_column(est: Any) -> int:
+    """Column of ``est.predict_proba`` that is the NLOS class (1, True or "nlos")."""
     classes = list(getattr(est, "classes_", [0, 1]))
     for c in (1, True, "nlos"):
         if c in classes:
@@ -328,7 +329,7 @@ class Predictor:
             return prob, err
         if self.classifier is not None:
             prob = np.asarray(self.classifier.predict_proba(X), dtype=np.float64)[
-                :, _positive_column(self.classifier)
+                :, positive_column(self.classifier)
             ]
         if self.regressor is not None:
             err = np.asarray(self.regressor.predict(X), dtype=np.float64).reshape(n)

@@ -321,7 +321,7 @@ def _inner_cv(config, X, err, nlos, frame, train, say) -> tuple[np.ndarray | Non
     rows; None for an absent head) or ``(None, None, why)`` when there are fewer than two
     training sessions."""
     from .estimators import make_estimator
-    from .predictor import _positive_column
+    from .predictor import positive_column
 
     truth = np.isfinite(err) if config.regressor is not None else np.isfinite(nlos)
     rows = np.flatnonzero(train & truth)
@@ -351,7 +351,7 @@ def _inner_cv(config, X, err, nlos, frame, train, say) -> tuple[np.ndarray | Non
             if len(np.unique(nlos[ctr])) == 2:
                 clf = make_estimator(config.classifier.name, "classify", seed=config.seed, **config.classifier.params)
                 clf.fit(X[ctr], nlos[ctr].astype(int))
-                p_oof[te] = clf.predict_proba(X[te])[:, _positive_column(clf)]
+                p_oof[te] = clf.predict_proba(X[te])[:, positive_column(clf)]
     return e_oof, p_oof, None
 
 
@@ -512,9 +512,9 @@ def train_predictor(
         va = ok & has_y & val_mask
         if va.any():
             if task == "classify":
-                from .predictor import _positive_column
+                from .predictor import positive_column
 
-                prob = est.predict_proba(X[va])[:, _positive_column(est)]
+                prob = est.predict_proba(X[va])[:, positive_column(est)]
                 metrics[head] = _classification_metrics(y[va], prob)
             else:
                 # full range errors, so mu_init means |measured - true| for every representation
@@ -550,21 +550,21 @@ def train_predictor(
                                    config.seed, threshold if heads["classifier"] is not None else None)
             metrics["correction_policy"] = {k: policy[k] for k in ("kind", "alpha", "tau", "base", "oof", "note")
                                             if k in policy}
-    from .predictor import _positive_column
+    from .predictor import positive_column
 
     va = ok & val_mask
     if heads["classifier"] is not None and (va & np.isfinite(nlos)).any():
         vc = va & np.isfinite(nlos)
         clf = heads["classifier"]
         metrics["classifier"] = _classification_metrics(
-            nlos[vc], clf.predict_proba(X[vc])[:, _positive_column(clf)], threshold)
+            nlos[vc], clf.predict_proba(X[vc])[:, positive_column(clf)], threshold)
     if policy is not None and (va & np.isfinite(err_full)).any():
         from .policy import apply_policy
 
         vr = va & np.isfinite(err_full)
         e_model = np.asarray(heads["regressor"].predict(X[vr]), dtype=float)
         clf = heads["classifier"]
-        prob = clf.predict_proba(X[vr])[:, _positive_column(clf)] if clf is not None else None
+        prob = clf.predict_proba(X[vr])[:, positive_column(clf)] if clf is not None else None
         metrics["default_correction"] = _regression_metrics(
             err_full[vr], apply_policy(policy, e_model, prob) + offsets[vr],
             offset_m=baseline["constant_offset_m"], los=los_rows[vr])
