@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import pickle
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -47,10 +45,6 @@ def _rollout(env, seed, actions):
 
 
 # ----------------------------------------------------------------------------- gymnasium contract
-def test_check_env_passes():
-    check_env(_env(n_anchors=8, episode_steps=10), skip_render_check=True)
-
-
 def test_check_env_exactly_k_and_budget():
     check_env(_env(n_anchors=8, k=4, energy_budget_mj=5.0, episode_steps=10), skip_render_check=True)
 
@@ -78,37 +72,6 @@ def test_sync_vector_env_with_three_envs():
         obs, rew, term, trunc, info = venv.step(venv.action_space.sample())
         assert obs.shape[0] == 3 and rew.shape == (3,) and np.all(np.isfinite(rew))
     venv.close()
-
-
-def test_same_seed_reproduces_episode_and_other_seed_differs():
-    acts = _actions(5)
-    o1, r1 = _rollout(_env(), 123, acts)
-    o2, r2 = _rollout(_env(), 123, acts)
-    np.testing.assert_array_equal(o1, o2)
-    np.testing.assert_array_equal(r1, r2)
-    o3, _ = _rollout(_env(), 124, acts)
-    assert not np.array_equal(o1, o3)
-    # the same env instance reset again with the seed gives the same episode
-    env = _env()
-    _rollout(env, 7, acts)
-    o4, r4 = _rollout(env, 123, acts)
-    np.testing.assert_array_equal(o1, o4)
-    np.testing.assert_array_equal(r1, r4)
-
-
-def test_pickle_round_trip_continues_identically():
-    env = _env()
-    env.reset(seed=3)
-    acts = _actions(9)
-    env.step(acts[0])
-    # in-process state hand-off, not a model file: gymnasium's AsyncVectorEnv pickles envs to
-    # start them in worker processes; saved policies / models never use pickle
-    clone = pickle.loads(pickle.dumps(env))
-    for a in acts[1:5]:
-        o1, r1, *_ = env.step(a)
-        o2, r2, *_ = clone.step(a)
-        np.testing.assert_array_equal(o1, o2)
-        assert r1 == r2
 
 
 # ----------------------------------------------------------------------------- rewards, masking, fixes

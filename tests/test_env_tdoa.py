@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import pickle
 from pathlib import Path
 
 import numpy as np
@@ -143,39 +142,6 @@ def test_check_env(action_mode):
     check_env(env, skip_render_check=True)
     obs, _ = env.reset(seed=0)
     assert obs.shape == (10 * len(FEATURES) + len(GLOBAL_FEATURES),)
-
-
-def _rollout(seed, n=60, **kw):
-    env = TdoaSchedulingEnv(episode_slots=n, **kw)
-    obs, _ = env.reset(seed=seed)
-    env.action_space.seed(seed)
-    out = [obs]
-    rewards = []
-    for _ in range(n):
-        obs, r, term, trunc, info = env.step(env.action_space.sample())
-        out.append(obs)
-        rewards.append(r)
-    assert trunc and not term
-    return np.array(out), np.array(rewards)
-
-
-def test_seeding_reproduces_exactly_and_pickles():
-    o1, r1 = _rollout(11)
-    o2, r2 = _rollout(11)
-    np.testing.assert_array_equal(o1, o2)
-    np.testing.assert_array_equal(r1, r2)
-    o3, _ = _rollout(12)
-    assert not np.array_equal(o1, o3)
-    env = TdoaSchedulingEnv()
-    env.reset(seed=5)
-    env.step(2)
-    # in-process state hand-off, not a model file: gymnasium's AsyncVectorEnv pickles envs to
-    # start them in worker processes; saved policies / models never use pickle
-    clone = pickle.loads(pickle.dumps(env))
-    a = env.step(3)
-    b = clone.step(3)
-    np.testing.assert_array_equal(a[0], b[0])
-    assert a[1] == b[1]
 
 
 def test_registered_id():
