@@ -12,6 +12,7 @@ import pytest
 from uwbml.errors import DataValidationError
 from uwbml.features.representation import (
     CIR_REPRESENTATIONS,
+    REPRESENTATIONS,
     Representation,
     equalisation_sigma_ns,
     make_representation,
@@ -282,3 +283,32 @@ def test_agnostic_link_features_new_device_needs_calibration(chips, pooled):
         make_representation("agnostic_link_features", correction_scale=0.0)
     with pytest.raises(DataValidationError, match="true_distance_m"):
         make_representation("agnostic_link_features").fit(chips["dw1000"].drop(columns="true_distance_m"))
+
+
+# ---- scikit-learn transformers (issue 17) ----------------------------------------------------
+@pytest.mark.parametrize("name", sorted(REPRESENTATIONS))
+def test_every_representation_is_a_cloneable_sklearn_transformer(name):
+    from sklearn.base import BaseEstimator, TransformerMixin, clone
+
+    rep = make_representation(name)
+    assert isinstance(rep, BaseEstimator) and isinstance(rep, TransformerMixin)
+    c = clone(rep)
+    assert type(c) is type(rep) and c.get_params() == rep.get_params()
+    assert c.get_state() == rep.get_state()  # unfitted: the same JSON state
+
+
+def test_representation_in_a_pipeline_matches_the_steps_by_hand():
+    from sklearn.linear_model import LinearRegression
+    from sklearn.pipeline import make_pipeline
+
+    from uwbml.io.testing import make_frame
+
+    frame = make_frame(30, devices=("dw1000",))
+    y = frame["measured_distance_m"].to_numpy() - frame["true_distance_m"].to_numpy()
+    pipe = make_pipeline(make_representation("agnostic_link_features"), LinearRegression()).fit(frame, y)
+    rep = make_representation("agnostic_link_features").fit(frame)
+    by_hand = LinearRegression().fit(rep.transform(frame), y).predict(rep.transform(frame))
+    np.testing.assert_allclose(pipe.predict(frame), by_hand, rtol=1e-12, atol=1e-12)
+    assert list(pipe[0].get_feature_names_out()) == rep.feature_names
+    pipe.set_params(agnosticlinkfeatures__after=20)
+    assert pipe[0].after == 20

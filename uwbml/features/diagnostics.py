@@ -280,7 +280,8 @@ class DiagnosticFeatures(_rep.Representation):
 
     def __init__(self, features: list[str] | tuple[str, ...] | None = None, min_coverage: float = 0.95,
                  from_cir: bool = True) -> None:
-        feats = list(features) if features is not None else list(DIAGNOSTIC_FEATURES)
+        # kept as given (scikit-learn's clone checks the constructor stores its arguments unchanged)
+        feats = features if features is not None else list(DIAGNOSTIC_FEATURES)
         unknown = [f for f in feats if f not in DIAGNOSTIC_FEATURES]
         if unknown:
             raise InvalidValueError(f"unknown diagnostic feature(s) {unknown}; known: {', '.join(DIAGNOSTIC_FEATURES)}")

@@ -67,6 +67,7 @@ from typing import Any, ClassVar
 import numpy as np
 import pandas as pd
 from scipy.ndimage import gaussian_filter1d
+from sklearn.base import BaseEstimator, TransformerMixin
 
 from ..devices import get_device, list_devices
 from ..errors import DataValidationError, InvalidValueError, UnknownDeviceError
@@ -461,10 +462,13 @@ def register_representation(cls):
     return cls
 
 
-class Representation:
-    """Base of the representations: sklearn-style ``fit`` / ``transform`` plus a JSON state.
+class Representation(TransformerMixin, BaseEstimator):
+    """Base of the representations: scikit-learn transformers with a JSON state.
 
-    Subclasses set ``name``, ``kind`` ("vector" or "window") and ``_params``
+    ``fit`` / ``transform`` / ``fit_transform``, ``get_params`` / ``set_params`` and
+    :func:`sklearn.base.clone` work as for any transformer (a representation can sit in a
+    :class:`sklearn.pipeline.Pipeline`); the saved form is :meth:`get_state` (JSON, no
+    pickle).  Subclasses set ``name``, ``kind`` ("vector" or "window") and ``_params``
     (constructor arguments that make up the state together with the fitted values).
     """
 
@@ -486,6 +490,10 @@ class Representation:
     @property
     def feature_names(self) -> list[str]:
         raise NotImplementedError
+
+    def get_feature_names_out(self, input_features=None) -> np.ndarray:  # noqa: ARG002 - sklearn signature
+        """:attr:`feature_names` as scikit-learn's ``get_feature_names_out`` returns them."""
+        return np.asarray(self.feature_names, dtype=object)
 
     def _fitted_state(self) -> dict:
         return {}
