@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from uwbml.envs.tdoa_scheduling import tdoa_schedule_table
+from uwbml.evaluation.tdoa_table6 import tdoa_schedule_table
 
 #: P6 Table 6: position -> method -> N -> (P50 cm, P95 cm); classic TDOA = FI-CR, FlexTDOA = CI-CR
 P6_TABLE_6 = {

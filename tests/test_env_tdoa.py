@@ -23,8 +23,8 @@ from uwbml.envs.tdoa_scheduling import (
     slot_duration_s,
     table2_noise_model,
     tdoa_gauss_newton,
-    tdoa_schedule_table,
 )
+from uwbml.evaluation.tdoa_table6 import tdoa_schedule_table
 
 ZERO_NOISE = TdoaNoiseModel(0.0, 0.0, 0.0, 0.0)
 

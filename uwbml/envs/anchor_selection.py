@@ -108,16 +108,23 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ..channel.pathloss import free_space_path_loss_db, multipath_to_direct_ratio_db
 from ..devices import DeviceProfile, get_device
 from ..errors import InvalidValueError
+from ..features.nlos_proxy import nlos_proxy
 from ..localization import DEGENERATE_RTOL, localize
 from ..localization.solve import P4, solve_ranges_one
 from ..localization.subsets import anchor_subsets
 from ..models.ood import OutOfDistributionWarning
 from ..models.predictor import Predictor
 from ..rng import as_generator
-from ..sim.empirical import draw_correlated_range_errors, draw_range_errors
+from ..sim.empirical import (
+    FP_ATTENUATION_CAP_DB,
+    MULTIPATH_EXPONENT,
+    MULTIPATH_K0_DB,
+    draw_correlated_range_errors,
+    draw_range_errors,
+    empirical_link_powers,
+)
 from .floorplan import (
     FLOOR_PLAN_SEEDS,
     FloorPlan,
@@ -153,56 +160,9 @@ _F = {name: i for i, name in enumerate(FEATURES)}
 _LOW = np.array([0.0, 0.0, -50.0, 0.0, -160.0, -160.0, 0.0, -100.0, -100.0, -100.0])
 _HIGH = np.array([100.0, np.nan, 50.0, 1.0, 0.0, 0.0, 100.0, 100.0, 100.0, 100.0])  # age: episode_steps
 
-#: empirical power model: first-path attenuation cap (dB below free space)
-FP_ATTENUATION_CAP_DB = 25.0
-#: empirical power model: Rician K-factor of the diffuse multipath at 1 m (dB)
-MULTIPATH_K0_DB = 3.0
-#: empirical power model: path-loss exponent of the total received power
-MULTIPATH_EXPONENT = 3.0
-_POWER_NOISE_DB = 1.0
-
-# NLOS proxy (see nlos_proxy): gap in dB and |residual| in m at which each part says 0.5
-_GAP_MID_DB, _GAP_SCALE_DB = 6.0, 1.5
-_RES_MID_M, _RES_SCALE_M = 0.3, 0.1
 
 _DIM = 3  # the environment localises in 3-D (P4 settings: uwbml.localization.solve.P4)
 _MAX_ORACLE_ANCHORS = 12
-
-
-def _sigmoid(x: np.ndarray) -> np.ndarray:
-    return 1.0 / (1.0 + np.exp(-np.clip(x, -50.0, 50.0)))
-
-
-def nlos_proxy(rx_power_dbm, fp_power_dbm, residual_m=None) -> np.ndarray:
-    """NLOS probability from what a tag measures (no ground truth).
-
-    ``p_power = sigmoid((rx - fp - 6 dB) / 1.5 dB)`` -- the received-minus-first-path
-    power gap, about 0-3 dB in LOS and large when the direct path is attenuated
-    (the 6 dB midpoint is the usual Decawave rule of thumb) -- combined, where the
-    anchor's fix residual ``r`` is known (finite), with ``p_res = sigmoid((|r| -
-    0.3 m) / 0.1 m)`` as ``1 - (1 - p_power)(1 - p_res)``.
-
-    Parameters
-    ----------
-    rx_power_dbm, fp_power_dbm : array_like of shape (n,)
-    residual_m : array_like of shape (n,), optional (NaN = unknown)
-
-    Returns
-    -------
-    ndarray of shape (n,), in [0, 1]
-
-    Examples
-    --------
-    >>> np.round(nlos_proxy([-80.0, -80.0], [-81.0, -95.0]), 3).tolist()
-    [0.034, 0.998]
-    """
-    gap = np.asarray(rx_power_dbm, dtype=float) - np.asarray(fp_power_dbm, dtype=float)
-    p = _sigmoid((gap - _GAP_MID_DB) / _GAP_SCALE_DB)
-    if residual_m is not None:
-        r = np.asarray(residual_m, dtype=float)
-        p_res = _sigmoid((np.abs(r) - _RES_MID_M) / _RES_SCALE_M)
-        p = np.where(np.isfinite(r), 1.0 - (1.0 - p) * (1.0 - p_res), p)
-    return np.where(np.isfinite(p), p, 0.5)
 
 
 def _fix_single(anchors: np.ndarray, ranges: np.ndarray, used: np.ndarray, x_r: np.ndarray, n_nan: int):
@@ -485,7 +445,6 @@ class AnchorSelectionEnv(gym.Env):
 
     def _draw_empirical(self, rng: np.random.Generator) -> None:
         """All measurements of the episode: ranges and powers, (T+1, N) each."""
-        from ..channel.obstacles import load_materials
 
         g = self._geom
         d = g.true_distance_m
@@ -496,23 +455,9 @@ class AnchorSelectionEnv(gym.Env):
                 g.condition, self.error_rho(), rng, family=self.empirical_family, white_share=self.error_white_share
             )
         self._ranges = np.maximum(d + err, 0.0)
-        mats = load_materials()
-        plan = self._plan
-        att_mean = np.array([mats[m].direct_attenuation_db.mean for m in plan.wall_material])
-        att_std = np.array([mats[m].direct_attenuation_db.std for m in plan.wall_material])
-        mp_att = np.array([mats[m].multipath_attenuation_db.mean for m in plan.wall_material])
-        human = mats["human"].direct_attenuation_db
-        z_wall = rng.standard_normal(g.wall_crossed.shape)
-        att = (g.wall_crossed * np.maximum(att_mean + att_std * z_wall, 0.0)).sum(-1)
-        att += g.human_crossed * np.maximum(human.mean + human.std * rng.standard_normal(d.shape), 0.0)
-        dev = self.device
-        direct_dbm = dev.link.tx_power_dbm + 2 * dev.link.antenna_gain_dbi - free_space_path_loss_db(d, dev.centre_freq_hz)
-        fp = direct_dbm - np.minimum(att, FP_ATTENUATION_CAP_DB)
-        mp = direct_dbm + multipath_to_direct_ratio_db(d, MULTIPATH_K0_DB, MULTIPATH_EXPONENT)
-        mp = mp - (g.wall_crossed * mp_att).sum(-1)
-        rx = 10 * np.log10(10 ** (fp / 10) + 10 ** (mp / 10))
-        self._rx = rx + _POWER_NOISE_DB * rng.standard_normal(d.shape)
-        self._fp = np.minimum(fp + _POWER_NOISE_DB * rng.standard_normal(d.shape), self._rx)
+        self._rx, self._fp = empirical_link_powers(
+            d, g.wall_crossed, g.human_crossed, self._plan.wall_material, self.device, rng
+        )
 
     def error_rho(self) -> np.ndarray:
         """Per-epoch latent correlation of the episode's range errors, (T + 1,) (``rho[0]`` unused).

@@ -7,33 +7,34 @@ initiator (P6 eq. 8).  Which anchor initiates matters most: an obstructed
 initiator delays the request at the tag by ``delta`` and so biases *every* TDOA of
 its slot by ``-delta`` (thesis sec. 5.2).
 
-Physics kernels (pure functions, vectorised over slots and responses):
-
-* :func:`slot_duration_s` -- P6 eq. (20) / Table 1, ``t_TS = 2.5 + 0.85 K`` ms.
-* :func:`reply_delay_s` -- a responder's processing time for response index k.
-* :func:`table2_noise_model` -- timestamp and CFO-estimation noise calibrated so the
-  TDOA error per response index has P6 Table 2's mean and sigma (9.0 cm first,
-  13.5 cm ninth).
-* :func:`simulate_tdoa_slots` -- clocks (P6 eqs. 9-11), CFO correction (eq. 12),
-  TDOA (eq. 8), NLOS excess delay on obstructed tag links.
-* :func:`tdoa_gauss_newton` -- batched Levenberg-damped Gauss-Newton for P6 eq. (14).
+The environment only coordinates (issue 17): the slot physics (timing, P6 eq. 20; the
+Table 2 noise model; the slot simulator, eqs. 8-12) is :mod:`uwbml.sim.tdoa_slots`, the
+solver (eq. 14) :func:`uwbml.localization.tdoa.tdoa_gauss_newton` on the shared solver core,
+the P6 Table 6 harness :func:`uwbml.evaluation.tdoa_table6.tdoa_schedule_table`.  The physics
+and the solver are re-exported here.
 
 Baselines (P6 sec. III-D): :func:`baseline_schedule` for ``fi_fr``, ``fi_cr``,
-``ci_fr``, ``ci_cr``; :class:`TdoaBaseline` policy objects; :func:`tdoa_schedule_table`
-reproduces the qualitative result of P6 Table 6.
+``ci_fr``, ``ci_cr``; :class:`TdoaBaseline` policy objects.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass, replace
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from ..errors import InvalidValueError
-from ..localization.solve import P6_LM, TdoaResiduals, solve
-from ..rng import RNGLike, as_generator
+from ..localization.tdoa import tdoa_gauss_newton
+from ..sim.tdoa_slots import (
+    C_M_S,
+    TABLE2_TDOA_CM,
+    TdoaNoiseModel,
+    default_anchor_layout,
+    reply_delay_s,
+    simulate_tdoa_slots,
+    slot_duration_s,
+    table2_noise_model,
+)
 
 __all__ = [
     "BASELINE_SCHEMES",
@@ -55,20 +56,7 @@ __all__ = [
     "slot_duration_s",
     "table2_noise_model",
     "tdoa_gauss_newton",
-    "tdoa_schedule_table",
 ]
-
-C_M_S = 299_792_458.0
-
-# P6 eq. (20) terms, seconds
-T_GUARD_S = 250e-6
-T_REQ_SUBSLOT_S = 2000e-6
-T_REQ_PROCESS_S = 250e-6
-T_RESP_SUBSLOT_S = 250e-6
-T_RESP_PROCESS_PER_RESPONSE_S = 600e-6
-
-#: P6 Table 2, TDOA rows: response index -> (mean cm, sigma cm)
-TABLE2_TDOA_CM = {1: (0.7, 9.0), 9: (1.3, 13.5)}
 
 BASELINE_SCHEMES = ("fi_fr", "fi_cr", "ci_fr", "ci_cr")
 
@@ -85,310 +73,6 @@ FEATURES = (
 GLOBAL_FEATURES = ("slot_duration_ms", "energy_used_mj", "slots_left")
 #: every observation entry is clipped to [-OBS_BOUND, OBS_BOUND] (NaN -> 0)
 OBS_BOUND = 1.0e6
-
-
-# --------------------------------------------------------------------------- physics kernels
-
-
-def slot_duration_s(k) -> np.ndarray:
-    """Duration of one time slot with ``k`` responses, P6 eq. (20) (= Table 1).
-
-    ``t_TS = t_guard + t_req + t_proc_req + K t_resp + K * 600 us = 2.5 ms + 0.85 ms K``.
-
-    Parameters
-    ----------
-    k : int or array_like of int
-        Number of responses (>= 0).
-
-    Returns
-    -------
-    ndarray of float, seconds, same shape as ``k``.
-    """
-    k = np.asarray(k)
-    if np.any(k < 0):
-        raise InvalidValueError(f"number of responses k must be >= 0, got {k}")
-    return (
-        T_GUARD_S
-        + T_REQ_SUBSLOT_S
-        + T_REQ_PROCESS_S
-        + k * T_RESP_SUBSLOT_S
-        + k * T_RESP_PROCESS_PER_RESPONSE_S
-    )
-
-
-def reply_delay_s(response_index) -> np.ndarray:
-    """Processing time ``Delta T_j`` of the responder in subslot ``k`` (1-based), seconds.
-
-    Measured from the responder's reception of the request (start of the request
-    subslot) to its response: ``t_req + t_proc_req + (k - 1) t_resp`` (P6 sec. III-D,
-    "wait (k - 1) x t_subslot^resp and then answer").  The first response waits
-    2.25 ms, the ninth 4.25 ms.
-    """
-    k = np.asarray(response_index)
-    if np.any(k < 1):
-        raise InvalidValueError(f"response_index is 1-based, got {k}")
-    return T_REQ_SUBSLOT_S + T_REQ_PROCESS_S + (k - 1) * T_RESP_SUBSLOT_S
-
-
-@dataclass(frozen=True)
-class TdoaNoiseModel:
-    """Per-message error sources of one DL-TDOA measurement.
-
-    Attributes
-    ----------
-    timestamp_sigma_m : float
-        Std of the tag's RX timestamp of each message (request and responses), metres.
-        The request's error is common to all TDOAs of a slot (P6 sec. VI-A).
-    timestamp_bias_m : float
-        Constant offset of a response timestamp relative to the request's, metres.
-    cfo_error_sigma : float
-        Std of the CFO estimate ``e_Tj`` (dimensionless, 1e-6 = 1 ppm); it multiplies
-        the processing time in eq. (12), hence noise grows with the response index.
-    cfo_error_mean : float
-        Mean of the CFO estimation error (dimensionless).
-    """
-
-    timestamp_sigma_m: float
-    timestamp_bias_m: float
-    cfo_error_sigma: float
-    cfo_error_mean: float
-
-    def tdoa_moments_m(self, response_index) -> tuple[np.ndarray, np.ndarray]:
-        """Predicted (mean, sigma) of the TDOA error in metres for response index k."""
-        path = C_M_S * reply_delay_s(response_index)
-        mean = self.timestamp_bias_m + path * self.cfo_error_mean
-        sigma = np.sqrt(2 * self.timestamp_sigma_m**2 + (path * self.cfo_error_sigma) ** 2)
-        return mean, sigma
-
-
-def table2_noise_model(table: dict[int, tuple[float, float]] | None = None) -> TdoaNoiseModel:
-    """Calibrate :class:`TdoaNoiseModel` to P6 Table 2 (TDOA, responses 1 and 9).
-
-    With ``D_k = reply_delay_s(k)`` the model gives (ignoring ppm-order factors)
-    ``sigma_k^2 = 2 s_ts^2 + (c D_k s_cfo)^2`` and ``mean_k = b_ts + c D_k m_cfo``; two
-    table rows fix the four parameters.  P6's values give ``s_ts = 4.6 cm``
-    and ``s_cfo = 0.093 ppm``, a plausible DW3000 CFO-estimate precision.
-    """
-    table = dict(TABLE2_TDOA_CM if table is None else table)
-    if len(table) != 2:
-        raise InvalidValueError(f"table needs exactly two response indices, got {sorted(table)}")
-    (k1, (m1, s1)), (k2, (m2, s2)) = sorted(table.items())
-    p1, p2 = C_M_S * reply_delay_s(k1), C_M_S * reply_delay_s(k2)
-    s1, s2, m1, m2 = s1 / 100, s2 / 100, m1 / 100, m2 / 100
-    cfo_var = (s2**2 - s1**2) / (p2**2 - p1**2)
-    ts_var = (s1**2 - cfo_var * p1**2) / 2
-    if cfo_var < 0 or ts_var < 0:
-        raise InvalidValueError(f"table {table} is not consistent with sigma growing with the reply delay")
-    cfo_mean = (m2 - m1) / (p2 - p1)
-    return TdoaNoiseModel(
-        timestamp_sigma_m=float(np.sqrt(ts_var)),
-        timestamp_bias_m=float(m1 - cfo_mean * p1),
-        cfo_error_sigma=float(np.sqrt(cfo_var)),
-        cfo_error_mean=float(cfo_mean),
-    )
-
-
-def default_anchor_layout(n_anchors: int = 10) -> np.ndarray:
-    """P6-like office layout (6.5 m x 5 m x 3 m), metres, shape (n_anchors, 3).
-
-    As in P6 Fig. 6, A0-A3 and A9 are on the ceiling, A4 on the floor, A5-A8 on
-    tables; anchors 10-15 add further ceiling/table nodes.  5 <= n_anchors <= 16.
-    """
-    layout = np.array(
-        [
-            [0.3, 0.3, 2.9],
-            [6.2, 0.4, 2.9],
-            [6.1, 4.7, 2.9],
-            [0.4, 4.6, 2.9],
-            [3.2, 0.2, 0.1],
-            [0.6, 2.4, 0.75],
-            [5.9, 2.6, 0.75],
-            [2.2, 4.7, 0.75],
-            [4.4, 0.5, 0.75],
-            [3.3, 2.5, 2.9],
-            [1.8, 1.2, 2.9],
-            [4.8, 3.8, 2.9],
-            [1.2, 3.6, 0.75],
-            [5.2, 1.4, 0.75],
-            [3.2, 4.8, 0.1],
-            [0.2, 1.5, 1.5],
-        ]
-    )
-    if not 5 <= int(n_anchors) <= len(layout):
-        raise InvalidValueError(
-            f"n_anchors must be in [5, {len(layout)}] for the default layout, got {n_anchors}; "
-            "pass anchor_positions_m for other sizes"
-        )
-    return layout[: int(n_anchors)].copy()
-
-
-def simulate_tdoa_slots(
-    anchors_m: np.ndarray,
-    tag_m: np.ndarray,
-    initiators: np.ndarray,
-    responders: np.ndarray,
-    *,
-    tag_clock_error: float,
-    anchor_clock_error: np.ndarray,
-    obstructed: np.ndarray,
-    noise: TdoaNoiseModel,
-    delta_m: float,
-    delta_spread_m: float,
-    cfo_correction: bool = True,
-    rng: RNGLike = None,
-) -> dict[str, np.ndarray]:
-    """Simulate the tag's TDOA measurements of ``S`` slots, vectorised.
-
-    Timeline of slot s (request sent at true time 0 by initiator i; responder j in
-    subslot k with programmed processing time ``D_k`` in its own clock):
-
-    * tag receives the request at ``T_i = (d_Ti + delta_i + n_i) / c``;
-    * ``j`` replies after the true time ``Delta T_j = D_k / (1 - e_j)`` (eq. 10: it
-      reports ``D_k = (1 - e_j) Delta T_j``); the tag receives it at
-      ``T_j = (d_ij + d_Tj + delta_j + n_j) / c + Delta T_j``;
-    * the tag measures ``(1 - e_T)(T_j - T_i)`` (eq. 9) and the CFO
-      ``e_Tj = 1 - (1 - e_T) / (1 - e_j)`` (eq. 11) with estimation error ``eps``;
-    * corrected processing time ``D_k (1 - e_Tj_hat)`` (eq. 12; ``D_k`` without
-      correction), TDOA ``c (Delta T_ij - Delta T_j^corr - t_ij)`` (eq. 8).
-
-    ``delta`` is the NLOS excess path of an obstructed tag link,
-    ``delta_m + Exponential(delta_spread_m)``, and 0 on LOS links.  All random draws
-    are made for every link whatever ``obstructed`` says, so changing the obstruction
-    with the same ``rng`` changes only the bias.
-
-    Parameters
-    ----------
-    anchors_m : ndarray (N, 3)
-    tag_m : ndarray (S, 3)
-        Tag position in each slot.
-    initiators : ndarray of int (S,)
-    responders : ndarray of int (S, K)
-        Responder order; ``-1`` pads unused subslots.
-    tag_clock_error, anchor_clock_error : float, ndarray (N,)
-        Additive clock errors ``e_T``, ``e_j`` (dimensionless, 20e-6 = 20 ppm).
-    obstructed : ndarray of bool (N,)
-        Anchors whose link to the tag is obstructed.
-    noise : TdoaNoiseModel
-    delta_m, delta_spread_m : float
-    cfo_correction : bool
-    rng : Generator, int or None
-
-    Returns
-    -------
-    dict with ``tdoa_m`` (S, K) measured distance differences ``d_Tj - d_Ti`` (NaN on
-    padding), ``tdoa_true_m`` (S, K), ``valid`` (S, K) bool, ``nlos_delta_m`` (S, K+1)
-    excess path of the request (column 0) and each response.
-    """
-    rng = as_generator(rng)
-    anchors_m = np.asarray(anchors_m, dtype=float)
-    tag_m = np.atleast_2d(np.asarray(tag_m, dtype=float))
-    init = np.asarray(initiators, dtype=np.intp)
-    resp = np.atleast_2d(np.asarray(responders, dtype=np.intp))
-    n_slots, k = resp.shape
-    valid = resp >= 0
-    rj = np.where(valid, resp, 0)
-    d_tag = np.linalg.norm(tag_m[:, None, :] - anchors_m[None, :, :], axis=-1)  # (S, N)
-    rows = np.arange(n_slots)[:, None]
-    d_ti = d_tag[np.arange(n_slots), init]  # (S,)
-    d_tj = d_tag[rows, rj]  # (S, K)
-    d_ij = np.linalg.norm(anchors_m[init][:, None, :] - anchors_m[rj], axis=-1)  # (S, K)
-
-    # random draws, fixed order and shape whatever the obstruction (see docstring)
-    n_ts = rng.standard_normal((n_slots, k + 1)) * noise.timestamp_sigma_m
-    eps = noise.cfo_error_mean + noise.cfo_error_sigma * rng.standard_normal((n_slots, k))
-    excess = delta_m + rng.exponential(1.0, (n_slots, k + 1)) * delta_spread_m
-    obstructed = np.asarray(obstructed, dtype=bool)
-    nodes = np.concatenate([init[:, None], rj], axis=1)
-    nlos = np.where(obstructed[nodes], excess, 0.0)
-
-    e_t = float(tag_clock_error)
-    e_j = np.asarray(anchor_clock_error, dtype=float)[rj]
-    d_k = reply_delay_s(np.arange(1, k + 1))[None, :]  # programmed, responder clock
-    true_wait = d_k / (1.0 - e_j)  # eq. (10)
-    t_i = (d_ti + nlos[:, 0] + n_ts[:, 0]) / C_M_S
-    t_j = (d_ij + d_tj + nlos[:, 1:] + n_ts[:, 1:] + noise.timestamp_bias_m) / C_M_S + true_wait
-    measured_interval = (1.0 - e_t) * (t_j - t_i[:, None])  # eq. (9)
-    if cfo_correction:
-        e_tj = 1.0 - (1.0 - e_t) / (1.0 - e_j)  # eq. (11)
-        processing = d_k * (1.0 - (e_tj + eps))  # eq. (12) with the estimated CFO
-    else:
-        processing = np.broadcast_to(d_k, e_j.shape)
-    tdoa = C_M_S * (measured_interval - processing) - d_ij  # eq. (8), t_ij = d_ij / c
-    return {
-        "tdoa_m": np.where(valid, tdoa, np.nan),
-        "tdoa_true_m": np.where(valid, d_tj - d_ti[:, None], np.nan),
-        "valid": valid,
-        "nlos_delta_m": nlos,
-    }
-
-
-def tdoa_gauss_newton(
-    anchors_m: np.ndarray,
-    initiators: np.ndarray,
-    responders: np.ndarray,
-    tdoa_m: np.ndarray,
-    valid: np.ndarray,
-    x0: np.ndarray,
-    *,
-    n_iter: int = 15,
-    damping: float = 1e-3,
-    margin_m: float | None = 2.0,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Batched TDOA multilateration, P6 eq. (14), by Levenberg-damped Gauss-Newton.
-
-    Minimises ``sum_m (||x - a_j|| - ||x - a_i|| - d_m)^2`` per row.
-
-    Parameters
-    ----------
-    anchors_m : ndarray (N, 3)
-    initiators, responders : ndarray of int (B, M)
-        Anchor pair of each equation (reference ``i``, responder ``j``).
-    tdoa_m : ndarray (B, M)
-        Measured distance differences ``d_Tj - d_Ti``, metres.
-    valid : ndarray of bool (B, M)
-        Equations to use; a non-finite ``tdoa_m`` is never used (as if not valid).
-    x0 : ndarray (B, 3) or (3,)
-        Start point.
-    n_iter : int
-    damping : float
-        Initial Levenberg damping (m^0, relative to the unit Jacobian rows).
-    margin_m : float or None, default 2.0
-        A solution farther than this outside the anchors' bounding box is rejected
-        (``ok`` False): single-slot hyperbolic fits with a biased reference can run
-        off to a far branch; ``None`` disables the check.
-
-    Returns
-    -------
-    x : ndarray (B, 3)
-        Estimates (NaN where ``ok`` is False).
-    ok : ndarray of bool (B,)
-        At least 3 equations over at least 4 distinct anchors and a finite solution.
-    residual_m : ndarray (B, M)
-        ``d_m - (||x - a_j|| - ||x - a_i||)`` at the solution, NaN where not valid.
-    """
-    anchors_m = np.asarray(anchors_m, dtype=float)
-    tdoa_m = np.asarray(tdoa_m, dtype=float)
-    valid = np.asarray(valid, dtype=bool) & np.isfinite(tdoa_m)  # a NaN measurement is no equation
-    ii = np.where(valid, initiators, 0)
-    jj = np.where(valid, responders, 0)
-    n_rows = tdoa_m.shape[0]
-    x = np.broadcast_to(np.asarray(x0, dtype=float), (n_rows, 3)).copy()
-    model = TdoaResiduals(anchors_m, ii, jj, tdoa_m, valid.astype(float))
-    lm = replace(P6_LM, mu0=float(damping))
-    it = solve(model, x, damping=lm, max_iter=n_iter, fixed_iter=True)
-    x = it.x
-    res = model.evaluate(x, np.arange(n_rows))[0]
-    n_eq = valid.sum(axis=1)
-    used = np.zeros((n_rows, anchors_m.shape[0]), dtype=bool)
-    r_idx = np.broadcast_to(np.arange(n_rows)[:, None], ii.shape)
-    used[r_idx[valid], ii[valid]] = True
-    used[r_idx[valid], jj[valid]] = True
-    ok = (n_eq >= 3) & (used.sum(axis=1) >= 4) & np.all(np.isfinite(x), axis=1)
-    if margin_m is not None:
-        lo, hi = anchors_m.min(axis=0) - margin_m, anchors_m.max(axis=0) + margin_m
-        ok &= np.all((x >= lo) & (x <= hi), axis=1)
-    x = np.where(ok[:, None], x, np.nan)
-    return x, ok, np.where(valid, res, np.nan)
 
 
 # --------------------------------------------------------------------------- baselines
@@ -814,87 +498,3 @@ class TdoaSchedulingEnv(gym.Env):
         ]
         obs = np.concatenate([per_anchor.ravel(), glob])
         return np.clip(np.nan_to_num(obs, nan=0.0), -OBS_BOUND, OBS_BOUND).astype(np.float32)
-
-
-# --------------------------------------------------------------------------- P6 Table 6
-
-
-def _run_schedule_batched(env: TdoaSchedulingEnv, inits, resps, seed: int) -> np.ndarray:
-    """Errors (S,) of one episode of a fixed schedule, fully vectorised over slots."""
-    env.reset(seed=seed)
-    n_slots = len(inits)
-    durations = slot_duration_s((resps >= 0).sum(axis=1))
-    t_start = np.concatenate([[0.0], np.cumsum(durations)[:-1]])
-    tags = np.stack([env._tag_position(t) for t in t_start])
-    meas = simulate_tdoa_slots(
-        env.anchors_m,
-        tags,
-        inits,
-        resps,
-        tag_clock_error=env._e_tag,
-        anchor_clock_error=env._e_anchor,
-        obstructed=env.obstructed,
-        noise=env.noise,
-        delta_m=env.delta_m,
-        delta_spread_m=env.delta_spread_m,
-        cfo_correction=env.cfo_correction,
-        rng=env.np_random,
-    )
-    w, k = env.window_slots, resps.shape[1]
-    # window rows: slots s-w+1 .. s (missing ones invalid)
-    lag = np.arange(n_slots)[:, None] - np.arange(w)[None, :]  # (S, W)
-    have = lag >= 0
-    lag = np.maximum(lag, 0)
-    ii = np.broadcast_to(inits[lag][..., None], (n_slots, w, k)).reshape(n_slots, -1)
-    jj = np.where(resps >= 0, resps, 0)[lag].reshape(n_slots, -1)
-    dd = np.nan_to_num(meas["tdoa_m"])[lag].reshape(n_slots, -1)
-    vv = (meas["valid"][lag] & have[..., None]).reshape(n_slots, -1)
-    x, ok, _ = tdoa_gauss_newton(env.anchors_m, ii, jj, dd, vv, env.anchors_m.mean(axis=0))
-    # rows without a fix hold the previous one (forward fill), as env.step does
-    idx = np.where(ok, np.arange(n_slots), -1)
-    idx = np.maximum.accumulate(idx)
-    fix = np.where((idx >= 0)[:, None], x[np.maximum(idx, 0)], env.anchors_m.mean(axis=0))
-    return np.linalg.norm(fix - tags, axis=1)
-
-
-def tdoa_schedule_table(
-    n_anchors: int = 10,
-    *,
-    obstructed=(1,),
-    fixed_initiator: int = 1,
-    k: int | None = None,
-    n_episodes: int = 10,
-    slots_per_episode: int = 500,
-    seed: int = 0,
-    schemes=BASELINE_SCHEMES,
-    **env_kwargs,
-) -> dict[str, dict[str, float]]:
-    """Mean, median and P95 3-D error of each P6 scheme (qualitative P6 Table 6).
-
-    Every scheme sees the same episodes (same seeds: clocks, rail, noise stream).
-    The FI schemes use ``fixed_initiator`` (P6: A1, the obstructed anchor).
-
-    Returns
-    -------
-    dict scheme -> {"mean_err_m", "p50_err_m", "p95_err_m", "energy_mj_per_fix"}
-    """
-    env = TdoaSchedulingEnv(n_anchors=n_anchors, k=k, obstructed=obstructed, **env_kwargs)
-    out = {}
-    for scheme in schemes:
-        sched = [
-            baseline_schedule(scheme, s, env.n_anchors, env.k, initiator=fixed_initiator)
-            for s in range(slots_per_episode)
-        ]
-        inits = np.array([a for a, _ in sched], dtype=np.intp)
-        resps = np.stack([r for _, r in sched]).astype(np.intp)
-        errs = np.concatenate(
-            [_run_schedule_batched(env, inits, resps, seed + ep) for ep in range(n_episodes)]
-        )
-        energy = env.rx_power_w * float(slot_duration_s(env.k)) * 1e3
-        out[scheme] = {
-            "mean_err_m": float(errs.mean()),
-            "p50_err_m": float(np.median(errs)),
-            "p95_err_m": float(np.percentile(errs, 95)),
-            "energy_mj_per_fix": energy,
-        }
-    return out

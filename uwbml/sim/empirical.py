@@ -49,7 +49,20 @@ __all__ = [
     "range_errors_from_scores",
     "draw_correlated_range_errors",
     "DEFAULT_TABLE_FILE",
+    "FP_ATTENUATION_CAP_DB",
+    "MULTIPATH_EXPONENT",
+    "MULTIPATH_K0_DB",
+    "empirical_link_powers",
 ]
+
+#: empirical power model: first-path attenuation cap (dB below free space)
+FP_ATTENUATION_CAP_DB = 25.0
+#: empirical power model: Rician K-factor of the diffuse multipath at 1 m (dB)
+MULTIPATH_K0_DB = 3.0
+#: empirical power model: path-loss exponent of the total received power
+MULTIPATH_EXPONENT = 3.0
+#: empirical power model: measurement noise of both reported powers (dB)
+POWER_NOISE_DB = 1.0
 
 #: file name of the default table under ``configs/empirical``
 DEFAULT_TABLE_FILE = "p2_table_vii.yaml"
@@ -353,3 +366,54 @@ def draw_correlated_range_errors(
     if w > 0.0:
         z = np.sqrt(1.0 - w) * z + np.sqrt(w) * gen.standard_normal(cond.shape)
     return range_errors_from_scores(cond, z, family=family, table=table)
+
+
+def empirical_link_powers(distance_m, wall_crossed, human_crossed, wall_material, device, rng):
+    """Received and first-path power (dBm) of links in the empirical mode: a link budget.
+
+    The direct path is free space from the device's TX power and antenna gains, attenuated
+    by every wall crossed (its material's direct attenuation, drawn with its spread) and by
+    a body, down to at most :data:`FP_ATTENUATION_CAP_DB`; the diffuse multipath is a Rician
+    part of K-factor :data:`MULTIPATH_K0_DB` at 1 m decaying with exponent
+    :data:`MULTIPATH_EXPONENT` (:func:`uwbml.channel.pathloss.multipath_to_direct_ratio_db`),
+    less the walls' multipath attenuation; both reported powers get :data:`POWER_NOISE_DB` of
+    noise and the first path never exceeds the total.
+
+    Parameters
+    ----------
+    distance_m : ndarray of shape S
+        True link distances, m.
+    wall_crossed : ndarray of shape S + (W,)
+        Whether each link crosses each wall (or how often).
+    human_crossed : ndarray of shape S
+        Whether each link crosses a body.
+    wall_material : sequence of str, length W
+        Material of each wall (``configs/materials.yaml``).
+    device : DeviceProfile
+    rng : numpy.random.Generator
+        Draws, in this order: the walls' attenuations, the body's, the two power noises.
+
+    Returns
+    -------
+    rx_dbm, fp_dbm : ndarray of shape S
+    """
+    from ..channel.obstacles import load_materials
+    from ..channel.pathloss import free_space_path_loss_db, multipath_to_direct_ratio_db
+
+    d = np.asarray(distance_m, dtype=float)
+    mats = load_materials()
+    att_mean = np.array([mats[m].direct_attenuation_db.mean for m in wall_material])
+    att_std = np.array([mats[m].direct_attenuation_db.std for m in wall_material])
+    mp_att = np.array([mats[m].multipath_attenuation_db.mean for m in wall_material])
+    human = mats["human"].direct_attenuation_db
+    z_wall = rng.standard_normal(wall_crossed.shape)
+    att = (wall_crossed * np.maximum(att_mean + att_std * z_wall, 0.0)).sum(-1)
+    att += human_crossed * np.maximum(human.mean + human.std * rng.standard_normal(d.shape), 0.0)
+    direct_dbm = device.link.tx_power_dbm + 2 * device.link.antenna_gain_dbi - free_space_path_loss_db(d, device.centre_freq_hz)
+    fp = direct_dbm - np.minimum(att, FP_ATTENUATION_CAP_DB)
+    mp = direct_dbm + multipath_to_direct_ratio_db(d, MULTIPATH_K0_DB, MULTIPATH_EXPONENT)
+    mp = mp - (wall_crossed * mp_att).sum(-1)
+    rx = 10 * np.log10(10 ** (fp / 10) + 10 ** (mp / 10))
+    rx = rx + POWER_NOISE_DB * rng.standard_normal(d.shape)
+    fp = np.minimum(fp + POWER_NOISE_DB * rng.standard_normal(d.shape), rx)
+    return rx, fp
