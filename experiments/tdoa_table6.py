@@ -12,7 +12,9 @@ table: compare directions and ratios, not centimetres.
 
 Usage::
 
-    python experiments/tdoa_table6.py --out DIR [--quick]
+    python experiments/tdoa_table6.py --out DIR [--quick] [--seed S]
+
+The experiment is registered: this is ``uwbml run tdoa_table6`` (uwbml/experiments/tdoa_table6.py).
 """
 
 from __future__ import annotations
@@ -20,65 +22,19 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
-from pathlib import Path
 
-from uwbml.evaluation.tdoa_table6 import tdoa_schedule_table
-
-#: P6 Table 6: position -> method -> N -> (P50 cm, P95 cm); classic TDOA = FI-CR, FlexTDOA = CI-CR
-P6_TABLE_6 = {
-    "P1": {"fi_cr": {5: (16.5, 45.1), 7: (17.3, 48.1), 10: (14.5, 48.8)},
-           "ci_cr": {5: (15.5, 44.6), 7: (11.8, 35.4), 10: (10.6, 32.4)}},
-    "P4": {"fi_cr": {5: (55.5, 167.7), 7: (32.5, 89.6), 10: (32.6, 106.9)},
-           "ci_cr": {5: (40.3, 176.5), 7: (22.5, 79.3), 10: (22.3, 59.4)}},
-}
-#: our stand-ins for P6's obstructions: P1 one panel in front of A1; P4 a second panel that
-#: hides several anchors (here A0, A5, A9 when present) besides A1
-SETUPS = {"P1": (1,), "P4": (0, 1, 5, 9)}
-SCHEMES = ("fi_fr", "fi_cr", "ci_fr", "ci_cr")
-
-
-def run(quick: bool = False, seed: int = 0) -> dict:
-    n_ep, slots = (4, 200) if quick else (20, 500)
-    rows = []
-    for pos, obstructed in SETUPS.items():
-        for n in (5, 7, 10):
-            ob = tuple(a for a in obstructed if a < n)
-            res = tdoa_schedule_table(n_anchors=n, obstructed=ob, fixed_initiator=1, n_episodes=n_ep,
-                                      slots_per_episode=slots, seed=seed, schemes=SCHEMES)
-            for scheme in SCHEMES:
-                r = res[scheme]
-                paper = P6_TABLE_6[pos].get(scheme, {}).get(n)
-                rows.append({"position": pos, "N": n, "obstructed": list(ob), "scheme": scheme,
-                             "p50_cm": 100 * r["p50_err_m"], "p95_cm": 100 * r["p95_err_m"], "mean_cm": 100 * r["mean_err_m"],
-                             "paper_p50_cm": paper[0] if paper else None, "paper_p95_cm": paper[1] if paper else None})
-    return {"p6_table6": rows, "episodes": n_ep, "slots_per_episode": slots, "seed": seed}
-
-
-def markdown(rep: dict) -> str:
-    L = ["# P6 Table 6: fixed vs changing TDOA initiators (ours | P6)", "",
-         "P50 / P95 3-D error, cm. P6: classic TDOA = FI-CR, FlexTDOA = CI-CR.", "",
-         "| position | N | scheme | ours P50 | ours P95 | P6 P50 | P6 P95 |", "|---|---|---|---|---|---|---|"]
-    for r in rep["p6_table6"]:
-        p50 = "-" if r["paper_p50_cm"] is None else f"{r['paper_p50_cm']:.1f}"
-        p95 = "-" if r["paper_p95_cm"] is None else f"{r['paper_p95_cm']:.1f}"
-        L.append(f"| {r['position']} | {r['N']} | {r['scheme']} | {r['p50_cm']:.1f} | {r['p95_cm']:.1f} | {p50} | {p95} |")
-    return "\n".join(L) + "\n"
+from uwbml.experiments import run_experiment
+from uwbml.experiments.tdoa_table6 import markdown
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--out", required=True)
     ap.add_argument("--quick", action="store_true", help="4 episodes x 200 slots per cell (seconds)")
     ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
-    t0 = time.time()
-    rep = run(args.quick, args.seed)
-    rep["runtime_s"] = round(time.time() - t0, 1)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
-    (args.out / "report.md").write_text(markdown(rep))
-    print(markdown(rep))
+    a = ap.parse_args(argv)
+    path = run_experiment("tdoa_table6", a.out, config={"seed": a.seed}, quick=a.quick)
+    print(markdown(json.loads(path.read_text())))
     return 0
 
 

@@ -283,6 +283,22 @@ def _cmd_devices(args) -> int:
     return 0
 
 
+def _cmd_run(args) -> int:
+    from .experiments import describe, run_experiment
+
+    if args.list or not args.name:
+        if not args.list:
+            raise ConfigError("uwbml run: name an experiment (uwbml run --list shows them)")
+        for e in describe():
+            print(f"{e['name']:24s} {e['description']}")
+        return 0
+    if not args.out:
+        raise ConfigError(f"uwbml run {args.name}: --out DIR is required")
+    path = run_experiment(args.name, args.out, config=args.config, quick=args.quick)
+    print(json.dumps({"report": str(path), "experiment": args.name, "quick": bool(args.quick)}, indent=2))
+    return 0
+
+
 def _cmd_data(args) -> int:
     from .datasets.fetch import fetch, list_datasets
 
@@ -439,6 +455,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     v = sub.add_parser("devices", help="list the device profiles")
     v.set_defaults(func=_cmd_devices)
+
+    rn = sub.add_parser("run", help="run a registered experiment (uwbml run --list) into a report folder")
+    rn.add_argument("name", nargs="?", help="experiment name (see --list)")
+    rn.add_argument("--list", action="store_true", help="list the registered experiments")
+    rn.add_argument("--config", default=None, help="YAML mapping of the experiment's settings (its Config)")
+    rn.add_argument("--quick", action="store_true", help="the experiment's quick setting (seconds to minutes)")
+    rn.add_argument("--out", default=None, help="report folder (report.json, report.md, figures/)")
+    rn.set_defaults(func=_cmd_run)
 
     dt = sub.add_parser("data", help="public datasets by name: list them, fetch one (checksums, cache, resume)")
     dsub = dt.add_subparsers(dest="data_command", required=True)

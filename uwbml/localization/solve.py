@@ -316,29 +316,41 @@ def solve(
         hess[idx0], grad[idx0], cost[idx0] = _normal(model, x[idx0], idx0, prior_point, c2)
     mu = np.full(n_rows, float(damping.mu0))
     eye = np.eye(dim)
+    idx = idx0
     for _ in range(int(max_iter)):
-        idx = np.flatnonzero(active)
         if idx.size == 0:
             break
-        h = hess[idx]
+        full = idx.size == n_rows  # every row active (always with fixed_iter): views, no copies
+        sel = slice(None) if full else idx
+        h = hess[sel]
         if damping.scale == "trace":
             s = (np.trace(h, axis1=1, axis2=2) / dim + damping.floor)[:, None, None] * eye
         else:
             s = np.einsum("bii->bi", h)[:, :, None] * eye + damping.floor * eye
-        step, ok = _solve_rows(h + mu[idx, None, None] * s, grad[idx])
+        step, ok = _solve_rows(h + mu[sel, None, None] * s, grad[sel])
         step = np.where(ok[:, None], step, 0.0)
-        cand = x[idx] + step
-        h_c, g_c, cost_c = _normal(model, cand, idx, prior_point, c2)
-        better = ok & (cost_c <= cost[idx])
-        take = idx[better]
-        x[take], hess[take], grad[take], cost[take] = cand[better], h_c[better], g_c[better], cost_c[better]
-        iterations[take] += 1
-        mu[idx] = np.where(better, mu[idx] * damping.down, mu[idx] * damping.up)
+        cand = x[sel] + step
+        h_c, g_c, cost_c = _normal(model, cand, sel, prior_point, c2)
+        better = ok & (cost_c <= cost[sel])
+        if full:
+            x = np.where(better[:, None], cand, x)
+            hess = np.where(better[:, None, None], h_c, hess)
+            grad = np.where(better[:, None], g_c, grad)
+            cost = np.where(better, cost_c, cost)
+            iterations += better
+        else:
+            take = idx[better]
+            x[take], hess[take], grad[take], cost[take] = cand[better], h_c[better], g_c[better], cost_c[better]
+            iterations[take] += 1
+        mu[sel] = np.where(better, mu[sel] * damping.down, mu[sel] * damping.up)
         if not fixed_iter:
             small = ok & (np.einsum("bd,bd->b", step, step) < tol2)
-            done = (better & small) | (mu[idx] > damping.mu_max)
-            converged[idx[done & small]] = True
-            active[idx[done]] = False
+            done = (better & small) | (mu[sel] > damping.mu_max)
+            if done.any():
+                rows = np.arange(n_rows) if full else idx
+                converged[rows[done & small]] = True
+                active[rows[done]] = False
+                idx = np.flatnonzero(active)
     return Iterates(x, iterations, converged, singular, cost)
 
 
