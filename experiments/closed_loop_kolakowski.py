@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import sys
 
-from uwbml.diagnosis.closed_loop import DATASETS, closed_loop_main
+from uwbml.experiments import cli_main
 
 if __name__ == "__main__":
-    sys.exit(closed_loop_main(None, __doc__.splitlines()[0], DATASETS["kolakowski2018"]))
+    sys.exit(cli_main("closed_loop_kolakowski"))

@@ -54,3 +54,19 @@ def test_unknown_config_key_is_named(tmp_path, capsys):
     assert main(["run", "tdoa_table6", "--config", str(cfg), "--out", str(tmp_path / "o")]) == 2
     assert "'sed': unknown key" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_script_flags_come_from_the_config_fields(tmp_path, capsys):
+    from uwbml.experiments import cli_main
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("seed: 5\nepisodes: 1\n")
+    # the flag overrides the file; the file's other settings stay
+    assert cli_main("tdoa_table6", ["--out", str(tmp_path / "o"), "--config", str(cfg), "--seed", "3",
+                                    "--slots-per-episode", "20"]) == 0
+    rep = json.loads((tmp_path / "o" / "report.json").read_text())
+    assert rep["config"] == {"seed": 3, "episodes": 1, "slots_per_episode": 20}
+    with pytest.raises(SystemExit):
+        cli_main("closed_loop_hanyang", ["--help"])
+    helptext = capsys.readouterr().out
+    assert "--write-config" in helptext and "--no-cir" in helptext and "--data-root" in helptext

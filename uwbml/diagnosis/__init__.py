@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from .attribution import EffectFit, attribute, fit_best_effect
 from .cir_level import cir_level_report, compare_cir_features
-from .closed_loop import closed_loop_main, run_closed_loop
+from .closed_loop import run_closed_loop
 from .hypotheses import Design, Hypothesis, enumerate_hypotheses, select
 from .loop import diagnose, model_effects
 from .model import RangeModel, load_range_model, predict_offsets, resimulate
@@ -36,7 +36,6 @@ __all__ = [
     "candidate_covariates",
     "cir_level_report",
     "compare_cir_features",
-    "closed_loop_main",
     "cv_groups",
     "diagnose",
     "fit_best_effect",

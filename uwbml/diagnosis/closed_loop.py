@@ -10,14 +10,13 @@ carry CIRs, adds the ``"cir_level"`` section: measured CIR features against CIRs
 simulated for the same device, geometry and condition, before and after fitting
 the channel configuration (:mod:`uwbml.diagnosis.cir_level`).
 
-:data:`DATASETS` names the loaders of the shared datasets; the experiment scripts
-``experiments/closed_loop_*.py`` and ``uwbml demo`` call :func:`closed_loop_main`
-/ :func:`run_closed_loop` with them.
+:data:`DATASETS` names the loaders of the shared datasets; the registered experiments
+``closed_loop_hanyang`` / ``closed_loop_kolakowski`` (:mod:`uwbml.experiments`, also
+``experiments/closed_loop_*.py``) and ``uwbml demo`` call :func:`run_closed_loop` with them.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from collections.abc import Callable
@@ -28,7 +27,7 @@ from typing import Any
 from .loop import diagnose
 from .report import write_diagnosis_report
 
-__all__ = ["ClosedLoopDataset", "DATASETS", "run_closed_loop", "closed_loop_main", "summary"]
+__all__ = ["ClosedLoopDataset", "DATASETS", "run_closed_loop", "summary"]
 
 
 @dataclass(frozen=True)
@@ -216,21 +215,3 @@ def summary(rep: dict[str, Any]) -> dict[str, Any]:
                             "after": {k: cir.get("after", {}).get(k) for k in keys},
                             "overrides": cir.get("overrides")}
     return out
-
-
-def closed_loop_main(argv, description: str, dataset: ClosedLoopDataset) -> int:
-    """``--out DIR [--quick] [--data-root DIR] [--write-config PATH] [--no-cir]``; prints a JSON summary."""
-    ap = argparse.ArgumentParser(description=description)
-    ap.add_argument("--out", required=True, type=Path)
-    ap.add_argument("--quick", action="store_true", help="under two minutes (the test suite runs it)")
-    ap.add_argument("--data-root", default=None)
-    ap.add_argument("--write-config", default=None, type=Path,
-                    help=f"also write the fitted model here (e.g. configs/fitted/{dataset.name}.yaml)")
-    ap.add_argument("--no-cir", action="store_true", help="skip the CIR-level comparison")
-    ap.add_argument("--no-simulator", action="store_true", help="skip the loop that starts from the simulator")
-    args = ap.parse_args(argv)
-    rep = run_closed_loop(dataset, args.out, quick=args.quick, root=args.data_root,
-                          write_config=args.write_config, cir=False if args.no_cir else None,
-                          simulator=not args.no_simulator)
-    print(json.dumps({"report": str(args.out / "report.json"), **summary(rep)}, indent=2, default=float))
-    return 0

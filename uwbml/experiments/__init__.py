@@ -16,10 +16,12 @@ from typing import Any
 
 from ..errors import ConfigError
 
-__all__ = ["EXPERIMENTS", "describe", "load_config", "run_experiment"]
+__all__ = ["EXPERIMENTS", "cli_main", "describe", "load_config", "run_experiment", "written_report"]
 
 #: registered name -> module
 EXPERIMENTS: dict[str, str] = {
+    "closed_loop_hanyang": "uwbml.experiments.closed_loop_hanyang",
+    "closed_loop_kolakowski": "uwbml.experiments.closed_loop_kolakowski",
     "tdoa_table6": "uwbml.experiments.tdoa_table6",
 }
 
@@ -53,6 +55,18 @@ def load_config(name: str, config: str | Path | dict[str, Any] | None = None):
         raise ConfigError(f"{config or name}: {format_validation_error(exc)}") from None
 
 
+def written_report(name: str, out: str | Path):
+    """The :class:`~uwbml.evaluation.report.Report` of a run that wrote its own ``report.json`` /
+    ``report.md`` (the library's report writers); rewriting it changes nothing but the added keys."""
+    import json
+
+    from ..evaluation.report import Report
+
+    out = Path(out)
+    md = out / "report.md"
+    return Report(name, json.loads((out / "report.json").read_text()), md.read_text() if md.exists() else "")
+
+
 def run_experiment(name: str, out: str | Path, *, config=None, quick: bool = False) -> Path:
     """Run a registered experiment and write its report into ``out``; returns ``out/report.json``."""
     mod = _module(name)
@@ -63,3 +77,36 @@ def run_experiment(name: str, out: str | Path, *, config=None, quick: bool = Fal
     rep.data.setdefault("config", cfg.model_dump())
     rep.data.setdefault("quick", bool(quick))
     return rep.write(out)
+
+
+def cli_main(name: str, argv: list[str] | None = None) -> int:
+    """``python experiments/<name>.py``: ``--out DIR [--quick] [--config FILE]`` plus one flag per
+    ``Config`` field (``--data-root DIR``, ``--write-config PATH``, ``--seed N``; a boolean field
+    ``cir`` gives ``--cir`` / ``--no-cir``), which override the file.  Prints the experiment's
+    ``summary`` of the report (or the report path) as JSON."""
+    import argparse
+    import json
+    import typing
+
+    mod = _module(name)
+    ap = argparse.ArgumentParser(prog=f"{name}.py", description=((mod.__doc__ or name).strip().splitlines() or [name])[0])
+    ap.add_argument("--out", required=True, help="report folder")
+    ap.add_argument("--quick", action="store_true", help="the quick setting (the test suite runs it)")
+    ap.add_argument("--config", default=None, help="YAML mapping of the settings below")
+    for field, info in mod.Config.model_fields.items():
+        flag = "--" + field.replace("_", "-")
+        kinds = {a for a in typing.get_args(info.annotation)} or {info.annotation}
+        if bool in kinds:
+            ap.add_argument(flag, dest=field, action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS,
+                            help=info.description)
+        else:
+            typ = int if int in kinds else (float if float in kinds else str)
+            ap.add_argument(flag, dest=field, type=typ, default=argparse.SUPPRESS, help=info.description)
+    args = vars(ap.parse_args(argv))
+    out, quick, config = args.pop("out"), args.pop("quick"), args.pop("config")
+    base = dict(load_config(name, config).model_dump()) if config else {}
+    path = run_experiment(name, out, config={**base, **args}, quick=quick)
+    rep = json.loads(path.read_text())
+    summary = getattr(mod, "summary", None)
+    print(json.dumps(summary(rep) if summary else {"report": str(path)}, indent=2, default=float))
+    return 0
