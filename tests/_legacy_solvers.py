@@ -16,7 +16,7 @@ from uwbml.localization.multilateration import (
     Solution,
     _initial_status,
     _per_row,
-    _prepare,
+    prepare_ranges,
     _scatter,
     _weights,
     linear_ls,
@@ -44,7 +44,7 @@ def gauss_newton(
     degenerate_rtol: float = DEGENERATE_RTOL,
 ) -> Solution:
     """Pre-refactor copy (commit d42d238)."""
-    anchors, ranges, used, n_nan = _prepare(anchors, ranges, mask)
+    anchors, ranges, used, n_nan = prepare_ranges(anchors, ranges, mask)
     if not (np.isfinite(c) and c >= 0):
         raise ValueError(f"c must be finite and >= 0 (1/metres), got {c!r}")
     if not (np.isfinite(tol_m) and tol_m > 0):

@@ -33,6 +33,7 @@ from .smallmat import normalised_det, sym_solve
 from .solve import P4, RangeResiduals, solve
 
 __all__ = [
+    "prepare_ranges",
     "DEGENERATE_RTOL",
     "STATUS",
     "Solution",
@@ -135,8 +136,13 @@ def select_dims(anchors, dims: int | None) -> np.ndarray:
     return anchors[..., :dims]
 
 
-def _prepare(anchors, ranges, mask):
-    """Validate shapes; return anchors (N,D)|(B,N,D), ranges (B,N), used, n_nan."""
+def prepare_ranges(anchors, ranges, mask):
+    """Checked ``(anchors, ranges, used, n_nan)`` of a batched call (the argument rules of every solver).
+
+    Returns anchors (N, D) or (B, N, D) and ranges (B, N) as floats, ``used`` (B, N) = the mask
+    and a finite range, ``n_nan`` (B,) = masked-in ranges that were not finite.  Raises
+    :class:`~uwbml.errors.InvalidValueError` naming the argument.
+    """
     anchors = _as_float("anchors", anchors)
     if anchors.ndim not in (2, 3):
         raise InvalidValueError(
@@ -283,7 +289,7 @@ def linear_ls(
     >>> np.round(pos, 9).tolist(), status.tolist()
     ([[3.0, 4.0]], ['ok'])
     """
-    anchors, ranges, used, n_nan = _prepare(anchors, ranges, mask)
+    anchors, ranges, used, n_nan = prepare_ranges(anchors, ranges, mask)
     dim = anchors.shape[-1]
     status, _ = _initial_status(used, n_nan, dim)
     centroid, scatter = _scatter(anchors, used)
@@ -380,7 +386,7 @@ def gauss_newton(
     ValueError
         For malformed shapes or non-physical parameters, naming the argument.
     """
-    anchors, ranges, used, n_nan = _prepare(anchors, ranges, mask)
+    anchors, ranges, used, n_nan = prepare_ranges(anchors, ranges, mask)
     if not (np.isfinite(c) and c >= 0):
         raise InvalidValueError(f"c must be finite and >= 0 (1/metres), got {c!r}")
     if not (np.isfinite(tol_m) and tol_m > 0):

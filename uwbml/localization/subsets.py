@@ -30,7 +30,7 @@ from math import comb
 import numpy as np
 
 from ..errors import InvalidValueError
-from .multilateration import _prepare, gauss_newton, select_dims
+from .multilateration import gauss_newton, prepare_ranges, select_dims
 
 __all__ = [
     "MAX_SUBSET_ANCHORS",
@@ -175,7 +175,7 @@ def subset_residuals(
     anchors = select_dims(anchors, dims)
     if "x0" in gn or "mask" in gn:
         raise InvalidValueError("subset_residuals sets x0 and mask itself; use subsets= to choose anchors")
-    anchors, ranges, _, _ = _prepare(anchors, ranges, None)
+    anchors, ranges, _, _ = prepare_ranges(anchors, ranges, None)
     n_epochs, n_anchors = ranges.shape
     dim = anchors.shape[-1]
     if subsets is None:

@@ -83,7 +83,7 @@ from ..schema import (
 # one result type for every importer (defined with the first one)
 from .result import ImportResult
 
-__all__ = ["read_csv_mapped", "load_column_map", "UNIT_FACTORS", "CSV_OPTIONS_KEY"]
+__all__ = ["numeric_cells", "read_csv_mapped", "load_column_map", "UNIT_FACTORS", "CSV_OPTIONS_KEY"]
 
 SPEED_OF_LIGHT_M_S = 299_792_458.0
 #: top-level key of a column map that holds the file format (delimiter, decimal mark)
@@ -307,7 +307,7 @@ def _check_diag_spec(spec: Any, where: str) -> dict[str, dict]:
     )
 
 
-def _numeric(
+def numeric_cells(
     raw: pd.Series, path: Path, src: str, decimal: str = ".", lines: np.ndarray | None = None
 ) -> np.ndarray:
     """Float values of one CSV column (empty cells -> NaN); non-numbers raise.
@@ -406,7 +406,7 @@ def _convert(name: str, spec: dict, raw: pd.DataFrame, path: Path, decimal: str)
     if mapped is not None:
         values = np.array([np.nan if v is None else float(v) for v in mapped], dtype=np.float64)
     else:
-        values = _numeric(col, path, src, decimal)
+        values = numeric_cells(col, path, src, decimal)
     unit = spec.get("unit")
     if unit is not None:
         kind = _unit_kind(name)
@@ -548,7 +548,7 @@ def read_csv_mapped(
         cols = {}
         for key, d in spec["diag"].items():
             if d["column"] in raw.columns:
-                cols[key] = _numeric(raw[d["column"]], path, d["column"], fmt["decimal"])
+                cols[key] = numeric_cells(raw[d["column"]], path, d["column"], fmt["decimal"])
                 cols[key] = cols[key] * float(d.get("scale", 1.0))
         data["diag"] = [
             {k: float(v[i]) for k, v in cols.items() if not np.isnan(v[i])} for i in range(len(raw))

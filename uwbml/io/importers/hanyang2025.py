@@ -74,7 +74,7 @@ import pandas as pd
 from ...errors import ConfigError, DataValidationError, InvalidValueError
 from ...paths import data_root
 from ..schema import validated_table
-from .csv_map import _numeric
+from .csv_map import numeric_cells
 from .result import ImportResult, validated_at
 
 __all__ = [
@@ -418,7 +418,7 @@ def _read_numeric_csv(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndar
         )
     out = {}
     for c in columns:
-        v = _numeric(raw[c], path, c)
+        v = numeric_cells(raw[c], path, c)
         if np.isnan(v).any():
             i = int(np.argmax(np.isnan(v)))
             raise DataValidationError(f"{path}: column {c!r}, line {i + 2}: empty value")
