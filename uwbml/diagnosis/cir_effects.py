@@ -52,7 +52,6 @@ from ..devices import get_device
 from ..errors import InvalidValueError
 from .cir_estimators import (
     CHANNEL_CENTRE_HZ,
-    _device,
     coloured_share,
     estimate_centre_frequency,
     estimate_dc_offset,
@@ -64,6 +63,7 @@ from .cir_estimators import (
     estimate_symbols_available,
     median_delay_profile,
     pulse_energy_ns,
+    setup_device,
 )
 from .cir_setup import CirSetup, sim_conditions
 
@@ -157,7 +157,7 @@ def estimate_diffuse_tail(ctx: FitContext, *, tau_ns: tuple[float, float] = (30.
     """
     if ctx.simulate_rows is None:
         return None
-    dev = _device(ctx.setup, ctx.frame)
+    dev = setup_device(ctx.setup, ctx.frame)
     acc = dev.accumulator
     gain = 0.0 if acc is None else acc.gain_db
     tau, pm = median_delay_profile(ctx.frame, dev, gain_db=gain)
@@ -294,7 +294,7 @@ def estimate_link_tail(
         return None
     base = ctx.setup.with_overrides({"channel.diffuse_tail": None}, ctx.device_id)
     sim = ctx.simulate_rows(base) if base_rows is None else base_rows
-    dev = _device(base, ctx.frame)
+    dev = setup_device(base, ctx.frame)
     gain = 0.0 if dev.accumulator is None else dev.accumulator.gain_db
     g2_sim = _compression_power(base, ctx.device_id, sim)
     g2_meas = np.ones(len(ctx.frame))

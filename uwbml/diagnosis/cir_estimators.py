@@ -31,7 +31,7 @@ from ..errors import InvalidValueError
 from ..features.cir_shape import check_cir_frame, diag_values
 from .cir_setup import CirSetup, sim_conditions
 
-__all__ = [
+__all__ = ["setup_device",
     "CHANNEL_CENTRE_HZ",
     "estimate_pulse_template",
     "estimate_first_path_quantiles",
@@ -60,7 +60,7 @@ _N_QUANTILES = 21
 # measured CIRs as arrays
 # ---------------------------------------------------------------------------
 def _planes(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
-    from ..features.cir_shape import _planes as planes
+    from ..features.cir_shape import cir_planes as planes
 
     return planes(frame)
 
@@ -103,7 +103,8 @@ def _quantiles(x: np.ndarray) -> list[float]:
     return [float(v) for v in np.quantile(x, np.linspace(0.0, 1.0, _N_QUANTILES))]
 
 
-def _device(setup: CirSetup, frame: pd.DataFrame) -> DeviceProfile:
+def setup_device(setup: CirSetup, frame: pd.DataFrame) -> DeviceProfile:
+    """The setup's device, else the profile of the rows' first ``device`` (``dw1000`` without the column)."""
     if setup.device is not None:
         return setup.device
     return get_device(str(frame["device"].iloc[0]) if "device" in frame.columns else "dw1000")
@@ -280,7 +281,7 @@ def estimate_first_path_quantiles(
     fp = frame["fp_index"].to_numpy(dtype=float)[np.isin(sim_cond, list(conditions))]
     if fp.size < 10:
         raise InvalidValueError(f"estimate_first_path_quantiles: {fp.size} rows of condition(s) {list(conditions)}; need 10")
-    dev = _device(setup, frame)
+    dev = setup_device(setup, frame)
     q = np.asarray(_quantiles(fp)) + crossing_lead_taps(dev)
     return {"device.toa.first_path_index_quantiles": [float(x) for x in np.clip(q, 0.0, dev.cir_taps - 5.0)]}
 

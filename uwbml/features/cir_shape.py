@@ -20,7 +20,7 @@ from ..errors import InvalidValueError
 from .cir import significant_peaks
 from .cir_receiver import CIR_RECEIVER_FEATURES, SATURATION_LEVEL, receiver_features
 
-__all__ = ["CIR_LEVEL_FEATURES", "CIR_RECEIVER_FEATURES", "CIR_ALL_FEATURES", "cir_level_features", "check_cir_frame",
+__all__ = ["cir_planes", "CIR_LEVEL_FEATURES", "CIR_RECEIVER_FEATURES", "CIR_ALL_FEATURES", "cir_level_features", "check_cir_frame",
            "diag_values"]
 
 #: the CIR shape features compared between measurement and simulation
@@ -67,7 +67,7 @@ def _stack(values: np.ndarray) -> np.ndarray:
     return np.stack([np.asarray(v, dtype=np.float32) for v in values]) if len(values) else np.empty((0, 0), np.float32)
 
 
-def _planes(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+def cir_planes(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     """``(re, im)`` as float64 arrays of shape (n, taps) (``im`` zeros for a real CIR)."""
     re = _stack(frame["cir_re"].to_numpy()).astype(np.float64)
     if "cir_im" in frame.columns and frame["cir_im"].notna().all():
@@ -77,7 +77,7 @@ def _planes(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
 
 def _amplitude(frame: pd.DataFrame) -> np.ndarray:
     """``|cir_re + j cir_im|`` as float64, shape (n, taps) (one tap count per call)."""
-    re, im = _planes(frame)
+    re, im = cir_planes(frame)
     return np.sqrt(re**2 + im**2)
 
 
@@ -272,7 +272,7 @@ def cir_level_features(
     for (_, per), pos in keys.groupby(["t", "p"]).indices.items():  # a few groups, not rows
         for a in range(0, len(pos), _BLOCK_ROWS):
             blk = pos[a : a + _BLOCK_ROWS]
-            re, im = _planes(frame.iloc[blk])
+            re, im = cir_planes(frame.iloc[blk])
             g = _group_features(
                 re, im, rxpacc[blk], float(per), fp[blk], guard_ns=guard_ns, window_ns=window_ns,
                 moment_threshold_db=moment_threshold_db, rel_height=rel_height, min_separation_ns=min_separation_ns,
