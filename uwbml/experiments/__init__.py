@@ -20,6 +20,7 @@ __all__ = ["EXPERIMENTS", "cli_main", "describe", "load_config", "run_experiment
 
 #: registered name -> module
 EXPERIMENTS: dict[str, str] = {
+    "calib_p2": "uwbml.experiments.calib_p2",
     "closed_loop_hanyang": "uwbml.experiments.closed_loop_hanyang",
     "closed_loop_kolakowski": "uwbml.experiments.closed_loop_kolakowski",
     "tdoa_table6": "uwbml.experiments.tdoa_table6",
