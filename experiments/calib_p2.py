@@ -19,5 +19,10 @@ import sys
 
 from uwbml.experiments import cli_main
 
+
+def main(argv=None) -> int:
+    return cli_main("calib_p2", argv)
+
+
 if __name__ == "__main__":
-    sys.exit(cli_main("calib_p2"))
+    sys.exit(main())

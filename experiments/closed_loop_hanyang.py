@@ -24,5 +24,10 @@ import sys
 
 from uwbml.experiments import cli_main
 
+
+def main(argv=None) -> int:
+    return cli_main("closed_loop_hanyang", argv)
+
+
 if __name__ == "__main__":
-    sys.exit(cli_main("closed_loop_hanyang"))
+    sys.exit(main())

@@ -28,5 +28,10 @@ import sys
 
 from uwbml.experiments import cli_main
 
+
+def main(argv=None) -> int:
+    return cli_main("closed_loop_kolakowski", argv)
+
+
 if __name__ == "__main__":
-    sys.exit(cli_main("closed_loop_kolakowski"))
+    sys.exit(main())
