@@ -63,8 +63,9 @@ def valid_frames(draw) -> pd.DataFrame:
     df["session"] = draw(TEXT)
     df["anchor_id"] = draw(st.lists(TEXT, min_size=n, max_size=n))
     drop = draw(st.lists(st.sampled_from(DROPPABLE), unique=True, max_size=6))
-    if "cir_re" in drop:  # the CIR columns go together
-        drop = sorted(set(drop) | {"cir_re", "cir_im", "cir_period_ns", "fp_index"})
+    cir_cols = {"cir_re", "cir_im", "cir_period_ns", "fp_index"}
+    if cir_cols & set(drop):  # the CIR columns go together (cir_im alone is not optional for a complex CIR)
+        drop = sorted(set(drop) | cir_cols)
     return df.drop(columns=[c for c in drop if c in df.columns])
 
 
