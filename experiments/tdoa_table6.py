@@ -1,20 +1,7 @@
 """P6 Table 6 (FlexTDOA) beside ours: fixed vs rotating TDOA initiators with obstructed anchors.
 
-P6 (thesis ch. 5; seed 003 line 4297) measured the 3-D error of classic downlink TDOA
-(fixed initiator, changing responders: FI-CR) and FlexTDOA (changing initiators:
-CI-CR) with aluminium-foil panels obstructing anchor A1 (position P1) or A1 and the
-anchors behind a second panel (P4), for N = 5, 7, 10 anchors and K = N - 1 responses.
-Here the same comparison runs in :class:`uwbml.envs.tdoa_scheduling.TdoaSchedulingEnv`
-(P6 Tables 1-2 timing and noise, CFO correction of P6 eqs. 9-12, an obstructed link
-adding an extra path delta), with the FI-FR and CI-FR schemes as well.  P6's obstruction
-size is not published, so the default delta (0.3 m + Exp(0.3 m)) is not fitted to the
-table: compare directions and ratios, not centimetres.
-
-Usage::
-
-    python experiments/tdoa_table6.py --out DIR [--quick] [--seed S]
-
-The experiment is registered: this is ``uwbml run tdoa_table6`` (uwbml/experiments/tdoa_table6.py).
+The registered experiment ``tdoa_table6`` (``uwbml run tdoa_table6``): details in
+``uwbml/experiments/tdoa_table6.py``.  Usage: ``python experiments/tdoa_table6.py --out DIR [--quick] [--seed S]``.
 """
 
 from __future__ import annotations

@@ -76,6 +76,8 @@ def test_pickled_copy_continues_identically(env_id):
     env.reset(seed=3)
     acts = _actions(env, 1)
     env.step(acts[0])
+    # in-process state hand-off, not a model file: gymnasium's AsyncVectorEnv pickles envs to
+    # start them in worker processes; saved policies / models never use pickle
     clone = pickle.loads(pickle.dumps(env))
     for a in acts[1:5]:
         o1, r1, *_ = env.step(a)
