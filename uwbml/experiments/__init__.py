@@ -80,6 +80,28 @@ def run_experiment(name: str, out: str | Path, *, config=None, quick: bool = Fal
     return rep.write(out)
 
 
+def _flag_kinds(annotation) -> tuple[set, str | None, list | None]:
+    """(scalar types, argparse nargs, choices) of a Config field: ``int | None`` -> ({int, None}, None,
+    None); ``tuple[str, ...]`` / ``list[int]`` -> one or more values; ``Literal["a", "b"]`` -> choices."""
+    import typing
+
+    args = typing.get_args(annotation)
+    origin = typing.get_origin(annotation)
+    if origin is typing.Literal:
+        return {type(args[0])}, None, list(args)
+    if origin in (tuple, list, set, frozenset):
+        inner = {a for a in args if a is not Ellipsis}
+        return inner or {str}, "+", None
+    if args:  # a union: look through it (int | None, tuple[int, ...] | None)
+        kinds, nargs, choices = set(), None, None
+        for a in args:
+            k, n, c = _flag_kinds(a)
+            kinds |= k
+            nargs, choices = nargs or n, choices or c
+        return kinds, nargs, choices
+    return {annotation}, None, None
+
+
 def cli_main(name: str, argv: list[str] | None = None) -> int:
     """``python experiments/<name>.py``: ``--out DIR [--quick] [--config FILE]`` plus one flag per
     ``Config`` field (``--data-root DIR``, ``--write-config PATH``, ``--seed N``; a boolean field
@@ -87,7 +109,6 @@ def cli_main(name: str, argv: list[str] | None = None) -> int:
     ``summary`` of the report (or the report path) as JSON."""
     import argparse
     import json
-    import typing
 
     mod = _module(name)
     ap = argparse.ArgumentParser(prog=f"{name}.py", description=((mod.__doc__ or name).strip().splitlines() or [name])[0])
@@ -96,13 +117,14 @@ def cli_main(name: str, argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default=None, help="YAML mapping of the settings below")
     for field, info in mod.Config.model_fields.items():
         flag = "--" + field.replace("_", "-")
-        kinds = {a for a in typing.get_args(info.annotation)} or {info.annotation}
-        if bool in kinds:
+        kinds, nargs, choices = _flag_kinds(info.annotation)
+        if bool in kinds and nargs is None:
             ap.add_argument(flag, dest=field, action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS,
                             help=info.description)
         else:
             typ = int if int in kinds else (float if float in kinds else str)
-            ap.add_argument(flag, dest=field, type=typ, default=argparse.SUPPRESS, help=info.description)
+            ap.add_argument(flag, dest=field, type=typ, nargs=nargs, choices=choices, default=argparse.SUPPRESS,
+                            help=info.description)
     args = vars(ap.parse_args(argv))
     out, quick, config = args.pop("out"), args.pop("quick"), args.pop("config")
     base = dict(load_config(name, config).model_dump()) if config else {}
