@@ -12,18 +12,15 @@ from uwbml.diagnosis.hypotheses import (
     Combination,
     Design,
     Hypothesis,
-    contains,
-    cross_validate,
-    encompassing_test,
     enumerate_hypotheses,
     fit_hypothesis,
     grouped_fit,
     hypothesis_spec,
     predict_hypothesis,
     scan_change_points,
-    select,
 )
 from uwbml.diagnosis.model import RangeModel, model_covariates, predict_offsets, resimulate
+from uwbml.diagnosis.selection import contains, cross_validate, encompassing_test, select
 from uwbml.errors import ConfigError
 from uwbml.sim.effects import apply_effects, build_effects
 from uwbml.sim.links import LinkBatch

@@ -13,11 +13,12 @@ from __future__ import annotations
 from .attribution import EffectFit, attribute, fit_best_effect
 from .cir_level import cir_level_report, compare_cir_features
 from .closed_loop import run_closed_loop
-from .hypotheses import Design, Hypothesis, enumerate_hypotheses, select
+from .hypotheses import Design, Hypothesis, enumerate_hypotheses
 from .loop import diagnose, model_effects
 from .model import RangeModel, load_range_model, predict_offsets, resimulate
 from .noise import noise_floor
 from .report import write_diagnosis_report
+from .selection import select
 from .structure import candidate_covariates, cv_groups, rank_covariates, rank_structure
 
 __all__ = [

@@ -3,7 +3,7 @@
 :func:`attribute` scores every hypothesis of
 :func:`~uwbml.diagnosis.hypotheses.enumerate_hypotheses` (plus the smooth curves
 and tabulated offsets the structure search points at) by group cross-validation
-and chooses with :func:`~uwbml.diagnosis.hypotheses.select` (one-SE parsimony
+and chooses with :func:`~uwbml.diagnosis.selection.select` (one-SE parsimony
 rule, rivals).  The verdict of a step, ``explained``:
 
 * ``"ambiguous"``: another mechanism or scope that neither contains nor is
@@ -39,18 +39,13 @@ from .hypotheses import (
     Combination,
     Design,
     Hypothesis,
-    HypothesisScore,
-    backfit,
-    contains,
-    cross_validate,
-    encompassing_test,
     enumerate_hypotheses,
     fit_hypothesis,
     hypothesis_spec,
     n_params,
     predict_hypothesis,
-    select,
 )
+from .selection import HypothesisScore, backfit, contains, cross_validate, encompassing_test, select
 from .structure import cv_groups, rank_structure
 
 __all__ = ["EffectFit", "attribute", "explained_label", "fit_best_effect", "structure_candidates",

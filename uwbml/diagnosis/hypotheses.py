@@ -23,17 +23,17 @@ Fitting (:func:`fit_hypothesis`), all vectorised over rows and levels:
 * ``anchor_position``: per anchor, Gauss-Newton on the exact range offset;
 * ``two_ray``: the reflection coefficient on :data:`GROUND_GAMMAS`, amplitude linear.
 
-:func:`cross_validate` scores a hypothesis by group cross-validation (held-out
-predictions, per-fold MSE); :func:`select` chooses among them with the
-one-standard-error rule and names the rivals it cannot tell apart
-(see its docstring); :func:`encompassing_test` gives the evidence.
+The region scans of ``offset@region`` are in :mod:`uwbml.diagnosis.regions`; cross-validation
+and selection of the hypotheses (:func:`~uwbml.diagnosis.selection.cross_validate`,
+:func:`~uwbml.diagnosis.selection.select`, :func:`~uwbml.diagnosis.selection.encompassing_test`)
+in :mod:`uwbml.diagnosis.selection`.
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
-from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -44,19 +44,27 @@ from uwbml.io.labels import as_labels
 from uwbml.sim.effects.ground import gaussian_pulse_sigma_s, leading_edge_shift_s
 from uwbml.sim.effects.scoped import GROUP_SCOPES, mechanism_basis, n_basis, scope_levels
 
-from ..errors import InvalidValueError
+from .regions import (
+    REGION_BINS,
+    REGION_MIN_ROWS,
+    box_scan,
+    ellipse_scan,
+    in_ellipse,
+    inside_box,
+    refine_box,
+    refine_ellipse,
+    two_mean_gain,
+)
 
 __all__ = [
     "Design",
+    "REGION_BINS",
+    "REGION_MIN_ROWS",
+    "region_inside",
     "Hypothesis",
-    "HypothesisScore",
     "MECHANISM_NAMES",
     "SIMULATOR_COVARIATES",
     "Combination",
-    "backfit",
-    "contains",
-    "cross_validate",
-    "encompassing_test",
     "enumerate_hypotheses",
     "fit_region",
     "fit_hypothesis",
@@ -64,7 +72,6 @@ __all__ = [
     "hypothesis_spec",
     "n_params",
     "scan_change_points",
-    "select",
 ]
 
 C_M_S = 299_792_458.0
@@ -92,12 +99,6 @@ SMOOTH_KNOTS, LEVEL_KNOTS, SPATIAL_KNOTS, SPATIAL_FINE_KNOTS = 16, 10, 5, 10
 #: the coarse variant of every curve (a covariate with a few values per held-out group, such as one
 #: received level per static geometry, is interpolated better with fewer knots)
 COARSE_KNOTS = 5
-#: quantile bins per axis of the coarse box scan of a region, and the least rows inside / outside
-REGION_BINS, REGION_MIN_ROWS = 20, 20
-#: ellipse scan: histogram cells per axis, candidate centres and half-axes per axis, refinement rounds
-ELLIPSE_GRID, ELLIPSE_CENTRES, ELLIPSE_AXES = 24, 12, 6
-#: refinement: logistic edge width (normalised radius), most residual evaluations, most rows
-ELLIPSE_SOFT_EDGE, ELLIPSE_REFINE_EVALS, ELLIPSE_REFINE_ROWS = 0.05, 60, 20000
 #: row subsets (all anchors / one anchor) whose best coarse region is refined
 REGION_REFINED = 2
 #: the least share of a level's rows on each side of a change point
@@ -106,16 +107,8 @@ STEP_MIN_FRACTION = 0.04
 GROUND_GAMMAS = (-0.9, -0.7, -0.5, -0.3, 0.3, 0.5, 0.7, 0.9)
 #: Gauss-Newton iterations of the anchor-position fit
 ANCHOR_GN_ITERATIONS = 4
-#: backfitting sweeps of hypotheses fitted together (the first BACKFIT_FULL_PASSES with the
-#: nonlinear parts, regions and change times, refitted)
-BACKFIT_PASSES, BACKFIT_FULL_PASSES = 8, 2
 #: most levels a grouping column may have to be a scope
 MAX_LEVELS = 64
-#: the one-SE rule treats differences below this share of the best MSE as ties
-TIE_SHARE = 0.005
-#: parsimony term: each fold's held-out MSE is scaled by ``1 + PARSIMONY * n_params / n_fit``
-#: (an AIC-like charge for the parameters on top of what cross-validation already charges)
-PARSIMONY = 2.0
 _GENERIC_PULSE = (6.4896e9, gaussian_pulse_sigma_s(499.2e6, 3.0))
 
 
@@ -602,174 +595,6 @@ def scan_change_points(t: np.ndarray, y: np.ndarray, codes: np.ndarray, n_levels
     return out
 
 
-def _box_scan(x, y, r, rows, edges_x, edges_y):
-    """Best box (bin indices) of one row subset on a quantile grid: summed-area tables of the
-    residual's sum and count, every box scored by the two-mean gain at once."""
-    gx = np.clip(np.searchsorted(edges_x, x[rows], side="right") - 1, 0, len(edges_x) - 2)
-    gy = np.clip(np.searchsorted(edges_y, y[rows], side="right") - 1, 0, len(edges_y) - 2)
-    nx, ny = len(edges_x) - 1, len(edges_y) - 1
-    cnt = np.zeros((nx + 1, ny + 1))
-    sm = np.zeros((nx + 1, ny + 1))
-    np.add.at(cnt, (gx + 1, gy + 1), 1.0)
-    np.add.at(sm, (gx + 1, gy + 1), r[rows])
-    C, S = cnt.cumsum(0).cumsum(1), sm.cumsum(0).cumsum(1)
-    i0, i1 = np.triu_indices(nx + 1, 1)
-    j0, j1 = np.triu_indices(ny + 1, 1)
-
-    def box(T):
-        return (T[i1][:, j1] - T[i0][:, j1] - T[i1][:, j0] + T[i0][:, j0])
-
-    n_in, s_in = box(C), box(S)
-    N, T = float(rows.size), float(r[rows].sum())
-    n_out, s_out = N - n_in, T - s_in
-    with np.errstate(invalid="ignore", divide="ignore"):
-        gain = np.where((n_in >= REGION_MIN_ROWS) & (n_out >= REGION_MIN_ROWS), s_in**2 / n_in + s_out**2 / n_out, -np.inf)
-    k = int(np.argmax(gain))
-    a, b = np.unravel_index(k, gain.shape)
-    return float(gain[a, b]), [float(edges_x[i0[a]]), float(edges_x[i1[a]]), float(edges_y[j0[b]]), float(edges_y[j1[b]])]
-
-
-def _inside(x, y, box) -> np.ndarray:
-    """Rows inside ``box = [x0, x1, y0, y1]`` (``x0 <= x < x1``; the effect's region-cell rule)."""
-    with np.errstate(invalid="ignore"):
-        return (x >= box[0]) & (x < box[1]) & (y >= box[2]) & (y < box[3])
-
-
-def _refine_box(x, y, r, rows, box, passes: int = 2):
-    """Move each edge of ``box`` to the best split between the rows' own coordinates (exact)."""
-    box = list(box)
-    xr, yr, rr = x[rows], y[rows], r[rows]
-    N, T = float(rows.size), float(rr.sum())
-    for _ in range(passes):
-        for e in range(4):
-            axis_v, other_v = (xr, yr) if e < 2 else (yr, xr)
-            lo_o, hi_o = (box[2], box[3]) if e < 2 else (box[0], box[1])
-            band = (other_v >= lo_o) & (other_v < hi_o)  # rows the edge can move in or out
-            v, w = axis_v[band], rr[band]
-            if v.size < 2:
-                continue
-            order = np.argsort(v)
-            v, w = v[order], w[order]
-            cand = np.concatenate([v, [v[-1] + 1e-9]])
-            lo_b, hi_b = (box[0], box[1]) if e < 2 else (box[2], box[3])
-            if e % 2 == 0:  # lower edge at c: inside = c <= v < hi
-                c_in = np.searchsorted(v, cand, side="left")
-                hi_i = np.searchsorted(v, hi_b, side="left")
-                n_in = np.maximum(hi_i - c_in, 0).astype(float)
-                cs = np.concatenate([[0.0], np.cumsum(w)])
-                s_in = np.where(hi_i > c_in, cs[hi_i] - cs[np.minimum(c_in, hi_i)], 0.0)
-                ok = cand < hi_b
-            else:  # upper edge at c: inside = lo <= v < c
-                lo_i = np.searchsorted(v, lo_b, side="left")
-                c_in = np.searchsorted(v, cand, side="left")
-                n_in = np.maximum(c_in - lo_i, 0).astype(float)
-                cs = np.concatenate([[0.0], np.cumsum(w)])
-                s_in = np.where(c_in > lo_i, cs[c_in] - cs[np.minimum(lo_i, c_in)], 0.0)
-                ok = cand > lo_b
-            n_out, s_out = N - n_in, T - s_in
-            with np.errstate(invalid="ignore", divide="ignore"):
-                g = np.where(ok & (n_in >= REGION_MIN_ROWS) & (n_out >= REGION_MIN_ROWS),
-                             s_in**2 / n_in + s_out**2 / n_out, -np.inf)
-            if np.isfinite(g).any():
-                box[e] = float(cand[int(np.argmax(g))])
-    return box
-
-
-def _two_mean_gain(n_in, s_in, N, T):
-    n_out, s_out = N - n_in, T - s_in
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where((n_in >= REGION_MIN_ROWS) & (n_out >= REGION_MIN_ROWS), s_in**2 / n_in + s_out**2 / n_out, -np.inf)
-
-
-def _in_ellipse(x, y, e) -> np.ndarray:
-    with np.errstate(invalid="ignore"):
-        return ((x - e[0]) / e[2]) ** 2 + ((y - e[1]) / e[3]) ** 2 <= 1.0
-
-
-def _ellipse_scan(x, y, r, rows):
-    """Best axis-aligned ellipse of one row subset: a grid of centres and half-axes scored on a
-    :data:`ELLIPSE_GRID`-cell histogram of the residual (all candidates at once), then refined
-    on the rows themselves (least squares with a soft edge)."""
-    xr, yr, rr = x[rows], y[rows], r[rows]
-    lo, hi = np.array([xr.min(), yr.min()]), np.array([xr.max(), yr.max()])
-    ext = np.maximum(hi - lo, 1e-6)
-    G = ELLIPSE_GRID
-    cnt, ex, ey = np.histogram2d(xr, yr, bins=G, range=[[lo[0], hi[0]], [lo[1], hi[1]]])
-    sm, _, _ = np.histogram2d(xr, yr, bins=[ex, ey], weights=rr)
-    cen = np.linspace(0.05, 0.95, ELLIPSE_CENTRES)
-    axes = np.geomspace(0.06, 0.6, ELLIPSE_AXES)
-    # separable: ((x - cx) / ax)^2 per (cx, ax, x cell) plus the same in y, <= 1 inside
-    ux = ((0.5 * (ex[:-1] + ex[1:]))[None, None, :] - (lo[0] + cen * ext[0])[:, None, None]) / (axes * ext[0])[None, :, None]
-    uy = ((0.5 * (ey[:-1] + ey[1:]))[None, None, :] - (lo[1] + cen * ext[1])[:, None, None]) / (axes * ext[1])[None, :, None]
-    ux = (ux**2).reshape(-1, G).astype(np.float32)  # (centre x half-axis, cell)
-    uy = (uy**2).reshape(-1, G).astype(np.float32)
-    inside = ((ux[:, None, :, None] + uy[None, :, None, :]) <= 1.0).astype(np.float32)  # (cand x, cand y, cells)
-    both = np.tensordot(inside, np.stack([cnt, sm], axis=-1).astype(np.float32), axes=([2, 3], [0, 1]))
-    n_in, s_in = both[..., 0].astype(float), both[..., 1].astype(float)
-    N, T = float(rows.size), float(rr.sum())
-    gain = _two_mean_gain(n_in, s_in, N, T)
-    a, b = np.unravel_index(int(np.argmax(gain)), gain.shape)
-    (icx, iax), (icy, iay) = np.unravel_index(a, (ELLIPSE_CENTRES, ELLIPSE_AXES)), np.unravel_index(b, (
-        ELLIPSE_CENTRES, ELLIPSE_AXES))
-    e = np.array([lo[0] + cen[icx] * ext[0], lo[1] + cen[icy] * ext[1], axes[iax] * ext[0], axes[iay] * ext[1]])
-
-    m = _in_ellipse(xr, yr, e)
-    return float(_two_mean_gain(np.array(float(m.sum())), np.array(float(rr[m].sum())), N, T)), e
-
-
-def _refine_ellipse(x, y, r, rows, e):
-    """Refine an ellipse on the rows: least squares of a two-level model whose membership is a
-    soft ellipse (a logistic edge :data:`ELLIPSE_SOFT_EDGE` wide in normalised radius), hardened
-    again at the end; returns (gain, ellipse)."""
-    from scipy.optimize import least_squares
-
-    if rows.size > ELLIPSE_REFINE_ROWS:  # an even stride through the rows: the shape, not every row
-        rows = rows[:: int(np.ceil(rows.size / ELLIPSE_REFINE_ROWS))]
-    xr, yr, rr = x[rows], y[rows], r[rows]
-    ext = np.maximum(np.array([np.ptp(xr), np.ptp(yr)]), 1e-6)
-    N, T = float(rows.size), float(rr.sum())
-
-    def exact(ev):
-        m = _in_ellipse(xr, yr, ev)
-        return float(_two_mean_gain(np.array(float(m.sum())), np.array(float(rr[m].sum())), N, T))
-
-    best = exact(e)
-    m0 = _in_ellipse(xr, yr, e)
-    m_in = float(rr[m0].mean()) if m0.any() else 0.0
-    m_out = float(rr[~m0].mean()) if (~m0).any() else 0.0
-
-    def parts(th):  # half-axes as logarithms: positive without bounds (MINPACK's Levenberg-Marquardt)
-        lg = np.clip(th[2:4], lo_log, hi_log)  # clipped: the search may try absurd axes
-        ux, uy = (xr - th[0]) / np.exp(lg[0]), (yr - th[1]) / np.exp(lg[1])
-        q = ux**2 + uy**2
-        t = np.tanh((1.0 - np.minimum(q, 50.0)) / (2.0 * ELLIPSE_SOFT_EDGE))
-        return lg, ux, uy, q, t, 0.5 * (1.0 + t)
-
-    def resid(th):
-        *_, member = parts(th)
-        return rr - (th[5] + (th[4] - th[5]) * member)
-
-    def jac(th):  # analytic: three times fewer residual evaluations than finite differences
-        lg, ux, uy, q, t, member = parts(th)
-        ax, ay = np.exp(lg)
-        dm_dq = np.where(q < 50.0, -(1.0 - t**2) / (4.0 * ELLIPSE_SOFT_EDGE), 0.0)
-        g = -(th[4] - th[5]) * dm_dq
-        free = (th[2:4] > lo_log) & (th[2:4] < hi_log)  # a clipped half-axis does not move the residual
-        return np.column_stack([
-            g * (-2.0 * ux / ax), g * (-2.0 * uy / ay),
-            g * (-2.0 * ux**2) * free[0], g * (-2.0 * uy**2) * free[1],
-            -member, -(1.0 - member),
-        ])
-
-    lo_log, hi_log = np.log(0.01 * ext), np.log(3.0 * ext)
-    x0 = np.array([e[0], e[1], np.log(e[2]), np.log(e[3]), m_in, m_out])
-    sol = least_squares(resid, x0, jac=jac, method="lm", x_scale=[ext[0], ext[1], 1.0, 1.0, 1.0, 1.0],
-                        max_nfev=ELLIPSE_REFINE_EVALS)
-    sol.x[2:4] = np.exp(np.clip(sol.x[2:4], lo_log, hi_log))
-    g = exact(sol.x[:4])
-    return (g, sol.x[:4].copy()) if g > best else (best, np.asarray(e, float))
-
-
 def fit_region(d: Design, y: np.ndarray, idx: np.ndarray) -> dict[str, Any]:
     """The ``offset@region`` fit: a constant offset inside a region of the tag's (x, y) -- an
     axis-aligned box or ellipse -- for all anchors or for one anchor only, whichever lowers the
@@ -777,7 +602,7 @@ def fit_region(d: Design, y: np.ndarray, idx: np.ndarray) -> dict[str, Any]:
 
     Boxes: a coarse scan of every box on a :data:`REGION_BINS`-quantile grid (summed-area
     tables), then each edge moved to the best split between the rows' own coordinates.
-    Ellipses: :func:`_ellipse_scan`.  Both are tried for the pooled rows and for each
+    Ellipses: :func:`ellipse_scan`.  Both are tried for the pooled rows and for each
     anchor's rows.  Returns ``{"shape": "box" | "ellipse", "box": [x0, x1, y0, y1] or
     "ellipse": [cx, cy, ax, ay], "anchor": id or None, "inside": m, "outside": m}``.
     """
@@ -799,36 +624,36 @@ def fit_region(d: Design, y: np.ndarray, idx: np.ndarray) -> dict[str, Any]:
         if rows.size < 2 * REGION_MIN_ROWS:
             continue
         # the gain over no offset on the subset's rows (the others are untouched)
-        g_box, box = _box_scan(x, yy, y, rows, ex, ey)
-        g_ell, ell = _ellipse_scan(x, yy, y, rows)
+        g_box, box = box_scan(x, yy, y, rows, ex, ey)
+        g_ell, ell = ellipse_scan(x, yy, y, rows)
         coarse.append((max(g_box, g_ell), anchor, rows, box, ell))
     coarse.sort(key=lambda c: -c[0])
     best = None
     for _, anchor, rows, box, ell in coarse[:REGION_REFINED]:  # refine the most promising subsets only
-        box = _refine_box(x, yy, y, rows, box)
-        m = _inside(x[rows], yy[rows], box)
-        g_box = float(_two_mean_gain(np.array(float(m.sum())), np.array(float(y[rows][m].sum())),
+        box = refine_box(x, yy, y, rows, box)
+        m = inside_box(x[rows], yy[rows], box)
+        g_box = float(two_mean_gain(np.array(float(m.sum())), np.array(float(y[rows][m].sum())),
                                      float(rows.size), float(y[rows].sum())))
-        g_ell, ell = _refine_ellipse(x, yy, y, rows, ell)
+        g_ell, ell = refine_ellipse(x, yy, y, rows, ell)
         for g, shape, geo in ((g_box, "box", box), (g_ell, "ellipse", ell)):
             if best is None or g > best[0]:
                 best = (g, anchor, rows, shape, geo)
     _, anchor, rows, shape, geo = best
-    inside = _inside(x[rows], yy[rows], geo) if shape == "box" else _in_ellipse(x[rows], yy[rows], geo)
+    inside = inside_box(x[rows], yy[rows], geo) if shape == "box" else in_ellipse(x[rows], yy[rows], geo)
     m_in = float(y[rows][inside].mean()) if inside.any() else 0.0
     m_out = float(y[rows][~inside].mean()) if (~inside).any() else 0.0
     return {"shape": shape, shape: [float(v) for v in geo], "anchor": anchor, "inside": m_in, "outside": m_out}
 
 
-def _region_inside(params: Mapping[str, Any], x: np.ndarray, y: np.ndarray) -> np.ndarray:
+def region_inside(params: Mapping[str, Any], x: np.ndarray, y: np.ndarray) -> np.ndarray:
     if params.get("shape") == "ellipse":
-        return _in_ellipse(x, y, params["ellipse"])
-    return _inside(x, y, params["box"])
+        return in_ellipse(x, y, params["ellipse"])
+    return inside_box(x, y, params["box"])
 
 
 def _box_offset(params: Mapping[str, Any], d: Design) -> np.ndarray:
     x, yy = d.num("tag_x_m"), d.num("tag_y_m")
-    off = np.where(_region_inside(params, x, yy), params["inside"], params["outside"])
+    off = np.where(region_inside(params, x, yy), params["inside"], params["outside"])
     off = np.where(np.isfinite(x) & np.isfinite(yy), off, params["outside"])
     if params.get("anchor") is not None:
         codes, labels = d.codes("anchor_id")
@@ -866,7 +691,7 @@ def fit_hypothesis(h: Hypothesis, d: Design, y: np.ndarray, idx: np.ndarray,
             codes, labels = d.codes("anchor_id")
             k = labels.index(str(frozen["anchor"])) if str(frozen["anchor"]) in labels else -1
             rows = rows[codes[rows] == k]
-        inside = _region_inside(frozen, x[rows], yy[rows])
+        inside = region_inside(frozen, x[rows], yy[rows])
         return {**frozen, "inside": float(y[rows][inside].mean()) if inside.any() else 0.0,
                 "outside": float(y[rows][~inside].mean()) if (~inside).any() else 0.0}
     if h.scope == "region":
@@ -1008,294 +833,3 @@ def hypothesis_spec(h: Hypothesis, params: Mapping[str, Any]) -> dict[str, Any]:
         p["change"] = {k: float(v) for k, v in params.get("change", {}).items()}
         p["default_change"] = params.get("default_change")
     return {"name": "scoped_bias", "params": p}
-
-
-# ---- cross-validation and selection ----------------------------------------------------------
-
-
-@dataclass
-class HypothesisScore:
-    """Group-CV score of one hypothesis on one residual.
-
-    ``oos`` are the held-out predictions (m, one per row of the design; rows outside
-    every fold's test set stay 0), ``fold_mse`` the held-out MSE per fold (m^2),
-    ``cv_rmse_m`` the RMSE of ``residual - oos`` over the scored rows, ``n_fit`` the
-    rows a fit used (for the parsimony term).
-
-    A score made with ``cross_validate(..., keep_oos=False)`` holds no predictions
-    (a diagnosis scores hundreds of hypotheses, one array of ``n`` floats each: 8 MB per
-    hypothesis at 1e6 rows); ``oos`` recomputes them, identically, the first time it is read.
-    """
-
-    hypothesis: Hypothesis
-    cv_rmse_m: float
-    fold_mse: np.ndarray
-    n_params: int
-    _oos: np.ndarray | None = field(repr=False)
-    n_fit: int = 1
-    recompute: Any = field(default=None, repr=False, compare=False)
-
-    @property
-    def oos(self) -> np.ndarray:
-        """Held-out predictions (m), recomputed once if the score was made without them."""
-        if self._oos is None:
-            self._oos = self.recompute()
-            self.recompute = None
-        return self._oos
-
-    @property
-    def charge(self) -> float:
-        """The parsimony factor ``1 + PARSIMONY * n_params / n_fit`` on the MSE."""
-        return 1.0 + PARSIMONY * self.n_params / max(self.n_fit, 1)
-
-    @property
-    def score_m(self) -> float:
-        """CV RMSE with the parsimony term (what :func:`select` minimises)."""
-        return self.cv_rmse_m * float(np.sqrt(self.charge))
-
-    def to_json(self) -> dict[str, Any]:
-        return {**self.hypothesis.to_json(), "cv_rmse_m": self.cv_rmse_m, "score_m": self.score_m,
-                "n_params": self.n_params}
-
-
-def cross_validate(h: Hypothesis | Combination, d: Design, y: np.ndarray, folds: Sequence[tuple[np.ndarray, np.ndarray]],
-                   *, fit_rows: np.ndarray | None = None, passes: int | None = None,
-                   keep_oos: bool = True) -> HypothesisScore:
-    """Held-out predictions of ``h``: fitted on each fold's training rows (within ``fit_rows``
-    when given, e.g. a subsample), predicting the fold's test rows.  A :class:`Combination`'s
-    parts are backfitted jointly per fold (``passes`` sweeps, default :data:`BACKFIT_PASSES`).
-    ``keep_oos=False`` drops the predictions from the score (bounded memory); reading
-    ``score.oos`` then recomputes them from ``y``, which the caller must leave unchanged
-    (:func:`uwbml.diagnosis.attribution.attribute` passes a read-only copy)."""
-    pred = np.zeros(d.n)
-    mse = np.zeros(len(folds))
-    mask = None
-    if fit_rows is not None:
-        mask = np.zeros(d.n, bool)
-        mask[fit_rows] = True
-    scored = np.zeros(d.n, bool)
-    for f, (tr, te) in enumerate(folds):
-        tr_fit = tr if mask is None else tr[mask[tr]]
-        if isinstance(h, Combination):
-            _, preds = backfit(h.parts, d, y, tr_fit, passes or BACKFIT_PASSES, BACKFIT_FULL_PASSES, out_rows=te)
-            pred[te] = np.sum(preds, axis=0)[te]
-        else:
-            pred[te] = predict_hypothesis(h, fit_hypothesis(h, d, y, tr_fit), d, rows=te)
-        mse[f] = float(np.mean((y[te] - pred[te]) ** 2)) if te.size else np.nan
-        scored[te] = True
-    rmse = float(np.sqrt(np.mean((y[scored] - pred[scored]) ** 2)))
-    n_fit = int(scored.sum() if mask is None else mask[scored].sum()) * (len(folds) - 1) // max(len(folds), 1)
-    k = sum(n_params(p, None, d) for p in _parts(h))
-    if keep_oos:
-        return HypothesisScore(h, rmse, mse, k, pred, max(n_fit, 1))
-    def again() -> np.ndarray:
-        return cross_validate(h, d, y, folds, fit_rows=fit_rows, passes=passes).oos
-
-    return HypothesisScore(h, rmse, mse, k, None, max(n_fit, 1), recompute=again)
-
-
-def backfit(hyps: Sequence[Hypothesis], d: Design, y: np.ndarray, rows: np.ndarray, passes: int = 3,
-            full_passes: int = 2, out_rows: np.ndarray | None = None):
-    """Joint fit of additive hypotheses by backfitting on ``rows``: each in turn refitted to
-    ``y`` minus the others' predictions, ``passes`` sweeps; after ``full_passes`` sweeps the
-    nonlinear parts (regions, change times) stay fixed and only the linear coefficients move
-    (correlated parts converge slowly, and the region scan is the costly fit).
-
-    Returns (params, predictions): each hypothesis' predictions on ``out_rows`` (default: every
-    row of ``d``), as arrays over all rows (zero outside ``out_rows``).
-    """
-    params: list[dict | None] = [None] * len(hyps)
-    on = np.zeros((len(hyps), rows.size))  # predictions on the fit rows only, during the sweeps
-    target = np.array(y, float)
-    for sweep in range(passes if len(hyps) > 1 else 1):
-        for j, h in enumerate(hyps):
-            target[rows] = y[rows] - (on.sum(axis=0) - on[j])
-            params[j] = fit_hypothesis(h, d, target, rows, frozen=params[j] if sweep >= full_passes else None)
-            on[j] = predict_hypothesis(h, params[j], d, rows=rows)
-    preds = []
-    for h, p in zip(hyps, params, strict=True):
-        full = np.zeros(d.n)
-        if out_rows is None:
-            full = predict_hypothesis(h, p, d)
-        else:
-            full[out_rows] = predict_hypothesis(h, p, d, rows=out_rows)
-        preds.append(full)
-    return params, preds
-
-
-
-
-def _scope_contains(big: str, small: str) -> bool:
-    return small == "global" or big == small
-
-
-_ANCHOR_GEOMETRY = frozenset({"true_distance_m", "horizontal_distance_m", "azimuth_deg", "elevation_deg",
-                              "height_diff_m"})
-
-
-def _parts(h) -> tuple[Hypothesis, ...]:
-    return h.parts if isinstance(h, Combination) else (h,)
-
-
-def contains(big: Hypothesis | Combination, small: Hypothesis | Combination) -> bool:
-    """Whether ``big``'s family of offset functions (approximately) contains ``small``'s; a
-    :class:`Combination` contains what each of its parts contains, and is contained in ``big``
-    when every part is (see :func:`contains_one`)."""
-    return all(any(contains_one(b, s) for b in _parts(big)) for s in _parts(small))
-
-
-def contains_one(big: Hypothesis, small: Hypothesis) -> bool:
-    """Whether ``big``'s family of offset functions (approximately) contains ``small``'s.
-
-    Used by :func:`select`: a more flexible hypothesis that does no better is not a
-    rival of a simpler one it contains.  The inclusions: a scope contains the global
-    scope; every mechanism with an intercept contains the constant offset; a smooth
-    curve of ``x`` contains drift, step, scale and level in ``x``; a spatial field over
-    the tag position contains a region offset, and per anchor it contains every
-    per-anchor function of the tag position (scale, anchor position error, curves of
-    the anchor-tag geometry).
-    """
-    if big == small:
-        return True
-    mb, ms = big.mechanism, small.mechanism
-    if mb == "spatial":
-        if ms == "offset" and small.scope in ("global", "region") and big.scope == "global":
-            return True
-        if big.scope == "anchor_id" and small.scope in ("global", "anchor_id", "region"):
-            if ms in ("offset", "scale", "anchor_position", "spatial") and (small.scope != "region" or ms == "offset"):
-                return True
-            if ms in ("smooth", "level") and small.covariate in _ANCHOR_GEOMETRY | {"tag_x_m", "tag_y_m"}:
-                return True
-        if big.scope == "global" and ms in ("smooth", "spatial") and small.scope == "global" and small.covariate in (
-                "tag_x_m", "tag_y_m"):
-            return True
-        return False
-    if not _scope_contains(big.scope, small.scope):
-        return False
-    if ms == "offset":
-        return mb in ("offset", "scale", "drift", "step", "smooth", "level")
-    if mb in ("smooth", "level"):  # curves in the same covariate, whatever their knots
-        return ms in ("drift", "step", "scale", "smooth", "level") and big.covariate == small.covariate
-    if mb == ms and mb in ("scale", "drift", "step"):
-        return big.covariate == small.covariate
-    return mb == ms and mb in ("anchor_position", "two_ray")
-
-
-def _paired(a: HypothesisScore, b: HypothesisScore) -> tuple[float, float, int]:
-    """Mean and standard error of the per-fold difference of the parsimony-charged MSE ``a - b``
-    (m^2), and the folds where ``a`` wins."""
-    diff = a.fold_mse * a.charge - b.fold_mse * b.charge
-    diff = diff[np.isfinite(diff)]
-    if diff.size < 2:
-        return float(diff.mean()) if diff.size else 0.0, 0.0, int(np.sum(diff < 0))
-    return float(diff.mean()), float(diff.std(ddof=1) / np.sqrt(diff.size)), int(np.sum(diff < 0))
-
-
-def select(scores: Sequence[HypothesisScore], *, max_alternatives: int = 4) -> dict[str, Any]:
-    """Choose among scored hypotheses: group CV, the one-SE parsimony rule, rivals.
-
-    1. ``best``: the lowest CV RMSE with the parsimony term (:data:`PARSIMONY`).
-    2. The *tie set*: hypotheses whose mean per-fold (charged) MSE exceeds the best's
-       by no more than the fold-to-fold standard error of the paired difference (or
-       :data:`TIE_SHARE` of the best MSE, whichever is larger).
-    3. ``chosen``: the member of the tie set with the fewest parameters (ties:
-       lower CV RMSE) -- the one-standard-error rule, the parsimony term.
-    4. ``rivals``: tie-set members that neither contain ``chosen`` nor are
-       contained in it (:func:`contains`): a different mechanism or scope that
-       fits as well.  With a rival the step is ``ambiguous``.
-
-    Returns
-    -------
-    dict
-        ``chosen`` (HypothesisScore), ``best``, ``rivals`` (list), ``alternatives``
-        (the ``max_alternatives`` next best distinct hypotheses, each with
-        ``delta_mse_m2``, ``se_m2``, ``folds_won``, ``nested`` and ``rival`` flags).
-    """
-    scores = [s for s in scores if np.isfinite(s.cv_rmse_m)]
-    if not scores:
-        raise InvalidValueError("no hypothesis could be scored")
-    best = min(scores, key=lambda s: s.score_m)
-    floor = TIE_SHARE * best.score_m**2
-    ties = []
-    for s in scores:
-        mean, se, _ = _paired(s, best)
-        if mean <= max(se, floor):
-            ties.append(s)
-    chosen = min(ties, key=lambda s: (s.n_params, s.score_m))
-    rivals = [s for s in ties if s is not chosen and not contains(s.hypothesis, chosen.hypothesis)
-              and not contains(chosen.hypothesis, s.hypothesis)]
-    alts = []
-    for s in sorted(scores, key=lambda s: s.score_m):
-        if s is chosen:
-            continue
-        mean, se, won = _paired(s, chosen)
-        alts.append({**s.to_json(), "delta_mse_m2": mean, "se_m2": se, "folds_won": won,
-                     "nested": bool(contains(s.hypothesis, chosen.hypothesis) or contains(chosen.hypothesis, s.hypothesis)),
-                     "rival": any(s is r for r in rivals)})
-    alts = [a for a in alts if a["rival"]] + [a for a in alts if not a["rival"]]
-    return {"chosen": chosen, "best": best, "rivals": rivals, "alternatives": alts[:max(max_alternatives, len(rivals))]}
-
-
-def _design_matrix(h: Hypothesis, params: Mapping[str, Any], d: Design, rows: np.ndarray) -> np.ndarray:
-    """The fitted hypothesis as a linear design over ``rows`` (levels expanded; nonlinear ones linearised)."""
-    if h.mechanism == "two_ray":
-        return d.ground_shift_m(params["reflection_coefficient"])[rows, None]
-    if h.scope == "region":  # inside and outside the fitted box, as two indicators
-        x, yy = d.num("tag_x_m")[rows], d.num("tag_y_m")[rows]
-        inside = _region_inside(params, x, yy)
-        mine = np.ones(len(rows), bool) if params.get("anchor") is None else (
-            d.levels("anchor_id")[rows].astype(str) == str(params["anchor"]))
-        return np.stack([inside & mine, ~inside & mine], axis=1).astype(float)
-    codes, labels = h.codes(d)
-    if h.mechanism == "anchor_position":
-        return predict_hypothesis(h, params, d)[rows, None]  # the fitted offset as one regressor
-    change = None
-    if h.mechanism == "step":
-        dc = params.get("default_change")
-        ch = np.array([params["change"].get(lab, np.nan if dc is None else dc) for lab in labels], float)
-        change = ch[codes]
-    B = h.basis(d, change=None if change is None else change[rows], rows=rows)
-    c = codes[rows]
-    L = len(labels)
-    X = np.zeros((len(rows), L, B.shape[1]))
-    X[np.arange(len(rows)), c] = B
-    X = X.reshape(len(rows), -1)
-    return X[:, np.any(X != 0, axis=0)]
-
-
-def encompassing_test(a, pa, b, pb, d: Design, y: np.ndarray, rows: np.ndarray) -> dict[str, Any]:
-    """Evidence between two fitted, non-nested hypotheses: each one's F test on top of the other.
-
-    ``a`` / ``b`` may be :class:`Combination` s (``pa`` / ``pb`` then lists of their parts' params).
-    ``F(a | b)``: does adding ``a``'s regressors (levels expanded, change times and
-    nonlinear parts fixed at their fits) to ``b``'s lower the in-sample squared
-    error more than noise would (p-value of the F distribution)?  For a step
-    against a drift this is the change-point test.  Assumes independent errors:
-    evidence, not the decision (that is the out-of-sample CV).
-    """
-    from scipy.stats import f as f_dist
-
-    yy = y[rows]
-
-    def design(h, p):  # a Combination's parts side by side (p: their params)
-        if isinstance(h, Combination):
-            return np.hstack([_design_matrix(q, pq, d, rows) for q, pq in zip(h.parts, p, strict=True)])
-        return _design_matrix(h, p, d, rows)
-
-    Xa, Xb = design(a, pa), design(b, pb)
-    n = len(rows)
-
-    def sse(X):
-        beta, *_ = np.linalg.lstsq(X, yy, rcond=None)
-        r = yy - X @ beta
-        return float(r @ r), int(np.linalg.matrix_rank(X))
-
-    s_a, r_a = sse(Xa)
-    s_b, r_b = sse(Xb)
-    s_ab, r_ab = sse(np.hstack([Xa, Xb]))
-    out = {}
-    for name, s_small, r_small in ((f"F({a.key} | {b.key})", s_b, r_b), (f"F({b.key} | {a.key})", s_a, r_a)):
-        df1, df2 = max(r_ab - r_small, 1), max(n - r_ab, 1)
-        F = ((s_small - s_ab) / df1) / (s_ab / df2) if s_ab > 0 else np.inf
-        out[name] = {"F": float(F), "df": [int(df1), int(df2)], "p_value": float(f_dist.sf(F, df1, df2))}
-    return out

@@ -46,20 +46,10 @@ from uwbml.rng import RNGLike, as_generator
 from ..errors import InvalidValueError
 from ..metrics import error_stats
 from .attribution import attribute, rival_evidence, structure_candidates
-from .hypotheses import (
-    BACKFIT_FULL_PASSES,
-    BACKFIT_PASSES,
-    Combination,
-    Design,
-    backfit,
-    contains,
-    cross_validate,
-    enumerate_hypotheses,
-    hypothesis_spec,
-    n_params,
-)
+from .hypotheses import Combination, Design, enumerate_hypotheses, hypothesis_spec, n_params
 from .model import RangeModel, model_covariates, predict_offsets, resimulate, simulated_errors
 from .noise import link_keys, noise_floor
+from .selection import BACKFIT_FULL_PASSES, BACKFIT_PASSES, backfit, contains, cross_validate
 from .structure import candidate_covariates, cv_groups, rank_structure
 
 __all__ = ["diagnose", "metrics", "model_effects", "CLOSED_RATIO", "MIN_STEP_GAIN", "REMAINING_TOP"]
