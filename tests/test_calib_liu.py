@@ -285,8 +285,11 @@ def test_calibrate_from_frame_failure_cases():
 
 # ---- experiment --------------------------------------------------------------------
 def test_quick_experiment_runs(tmp_path, monkeypatch):
+    # the script wrapper end to end (uwbml.experiments.calib_liu through cli_main)
     monkeypatch.setattr(sys, "argv", ["calib_liu.py", "--out", str(tmp_path / "o"), "--quick"])
-    runpy.run_path(str(repo_root() / "experiments" / "calib_liu.py"), run_name="__main__")
+    with pytest.raises(SystemExit) as exc:
+        runpy.run_path(str(repo_root() / "experiments" / "calib_liu.py"), run_name="__main__")
+    assert exc.value.code == 0
     r = json.loads((tmp_path / "o" / "report.json").read_text())
     assert {"liu_table2", "liu_table3", "exchanges_and_time"} <= set(r)
     assert len(r["liu_table2"]) == 4 * 3 * 2 + 3

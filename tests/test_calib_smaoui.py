@@ -275,9 +275,10 @@ def test_bracket_neighbours_ignore_a_wide_reference():
 
 
 def test_hanyang_train_test_heights():
+    from uwbml.experiments.calib_smaoui import run_hanyang
+
     require_data("hanyang2025", what="Hanyang 2025 data")
-    mod = _load("calib_smaoui")
-    rows, skipped = mod.run_hanyang(None, True, lambda msg: None)
+    rows, skipped = run_hanyang(None, True, lambda msg: None)
     assert skipped is None
     by = {r["method"]: r for r in rows}
     # seed 002 Tables IV/V (park): ZS mean 0.02 m; raw Hanyang bias ~0.2 m.  0.05 m leaves room

@@ -1,0 +1,313 @@
+"""Seed 000 (Liu et al.) antenna-delay calibration: Tables II and III on simulated DW1000 devices.
+
+Three devices with hidden TX/RX delays (combined delays = the mean of seed 000's IFE results per
+device, so Table II can be read beside the paper's), +-20 ppm clocks, 130 ps RX-timestamp noise,
+15.65 ps quantisation, 2 % late-first-path outliers (mean +0.2 m) and the APS011 level bias (ch5 / PRF64, zero
+at 5.01 m = -77 dBm) are ranged by 4M-AltDS-TWR at timestamp level.  Each test calibrates with
+Decawave's APS014 method and with TWS-IFE at 5.01 m; Table III ranges two calibrated devices
+(2000 single exchanges per distance) at 1, 3, 5, 7, 9 m.  A Monte Carlo over random device sets
+gives the delay-estimation error per method (quick: 4 sets of 3 devices, 300 ranges per
+distance; full: 40 sets of 6 devices, 2000 ranges).
+
+Writes DIR/report.json (keys ``liu_table2``, ``liu_table3``, ``exchanges_and_time``,
+``delay_error_monte_carlo``, ``settings``) and DIR/report.md.
+
+Usage::
+
+    uwbml run calib_liu --out DIR [--quick] [--config FILE]   (or python experiments/calib_liu.py --out DIR [--quick])
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from ..evaluation.report import Report
+from ..metrics import error_stats
+from ..mitigation.calibration.antenna_delay import (
+    EXCHANGE_TIME_S,
+    METRES_PER_DW_UNIT,
+    SimulatedDelayNetwork,
+    calibrate_aps014,
+    calibrate_tws_ife,
+    extend_calibration,
+    load_antenna_delay_options,
+)
+
+__all__ = ["CAL_DISTANCE_M", "DISTANCES_M", "PAPER_TABLE2", "PAPER_TABLE3", "TRUE_UNITS", "Config", "liu_tables",
+           "markdown", "run", "summary"]
+
+CAL_DISTANCE_M = 5.01
+DISTANCES_M = (1.0, 3.0, 5.0, 7.0, 9.0)
+# seed 000 Table II (DW units): per test TWS (one value for all) and IFE per device; Decawave per device
+PAPER_TABLE2 = {
+    "Test-1": {"TWS": [32870] * 3, "IFE": [32860, 32858, 32888]},
+    "Test-2": {"TWS": [32875] * 3, "IFE": [32857, 32857, 32889]},
+    "Test-3": {"TWS": [32873] * 3, "IFE": [32865, 32861, 32881]},
+    "Test-4": {"TWS": [32867] * 3, "IFE": [32859, 32865, 32881]},
+    "Decawave": {"APS014": [32918, 32916, 32914]},
+}
+# seed 000 Table III (m): mean, std, IQR of e_d = d' - d
+PAPER_TABLE3 = {
+    ("Decawave", "1"): (0.24, 0.02, 0.47),
+    ("Decawave", "3,5,7,9"): (0.07, 0.03, 0.14),
+    ("TWS-IFE", "1"): (0.09, 0.01, 0.18),
+    ("TWS-IFE", "3,5,7,9"): (0.02, 0.01, 0.03),
+}
+TRUE_UNITS = np.array(
+    [
+        np.mean([32860, 32857, 32865, 32859]),
+        np.mean([32858, 32857, 32861, 32865]),
+        np.mean([32888, 32889, 32881, 32881]),
+    ]
+)
+
+
+def _stats(err: np.ndarray) -> dict:
+    return error_stats(err, ("mean_m", "mean_abs_m", "std_m", "iqr_m"))
+
+
+def _range_test(net, cal, n, devices=(0, 1)) -> dict[float, np.ndarray]:
+    """Seed 000 Table III protocol: two calibrated devices, single 4M-AltDS-TWR exchanges, both roles."""
+    settings = np.zeros(net.n_devices)
+    settings[[int(k) for k in cal.device_ids]] = cal.combined_delay_units
+    a, b = devices
+    out = {}
+    for d in DISTANCES_M:
+        r = net.range_m([a, b], [b, a], d, settings, n // 2).ravel()
+        out[d] = r - d
+    return out
+
+
+def liu_tables(quick: bool) -> dict:
+    """Seed 000 Tables II and III, the Monte Carlo and the cost per method: the report's numbers."""
+    t_start = time.perf_counter()
+    opt = load_antenna_delay_options()
+    n_test = 300 if quick else 2000
+    n_mc = 4 if quick else 40
+    table2, method_cost = [], {"APS014": [], "TWS": [], "TWS-IFE": []}
+    errors = {"Decawave": {d: [] for d in DISTANCES_M}, "TWS-IFE": {d: [] for d in DISTANCES_M}}
+    # ---- Table II: four tests on the paper-like devices (Test-4 swaps devices 2 and 3)
+    for t, name in enumerate(("Test-1", "Test-2", "Test-3", "Test-4")):
+        true = TRUE_UNITS[[0, 2, 1]] if name == "Test-4" else TRUE_UNITS
+        net = SimulatedDelayNetwork.from_combined_units(true, rng=100 + t)
+        cal = calibrate_tws_ife(net, distance_m=CAL_DISTANCE_M, options=opt)
+        for dev in range(3):
+            for meth, ours, paper in (
+                ("TWS", cal.info["coarse_units"], PAPER_TABLE2[name]["TWS"][dev]),
+                ("IFE", cal.combined_delay_units[dev], PAPER_TABLE2[name]["IFE"][dev]),
+            ):
+                table2.append(
+                    {
+                        "test": name,
+                        "method": meth,
+                        "device": f"Device{dev + 1}",
+                        "ours_units": float(ours),
+                        "true_units": float(true[dev]),
+                        "ours_error_units": float(ours - true[dev]),
+                        "paper_units": paper,
+                    }
+                )
+        if name == "Test-1":
+            dw = calibrate_aps014(net, distance_m=CAL_DISTANCE_M, options=opt, rng=7)
+            for dev in range(3):
+                table2.append(
+                    {
+                        "test": "Decawave",
+                        "method": "APS014",
+                        "device": f"Device{dev + 1}",
+                        "ours_units": dw.combined_delay_units[dev],
+                        "true_units": float(true[dev]),
+                        "ours_error_units": dw.combined_delay_units[dev] - float(true[dev]),
+                        "paper_units": PAPER_TABLE2["Decawave"]["APS014"][dev],
+                    }
+                )
+    # ---- Monte Carlo: random device sets; delay errors, exchanges, Table III pooled
+    mc = {"APS014": [], "TWS": [], "TWS-IFE": []}
+    ext_err = []
+    for k in range(n_mc):
+        net = SimulatedDelayNetwork.random(3 if quick else 6, rng=1000 + k)
+        true = net.true_combined_units
+        res = {
+            "APS014": calibrate_aps014(net, distance_m=CAL_DISTANCE_M, options=opt, rng=k),
+            "TWS": calibrate_tws_ife(net, distance_m=CAL_DISTANCE_M, options=opt, fine=False),
+        }
+        res["TWS-IFE"] = calibrate_tws_ife(net, distance_m=CAL_DISTANCE_M, options=opt)
+        for m, cal in res.items():
+            mc[m].append(np.asarray(cal.combined_delay_units) - true[:3])
+            method_cost[m].append((cal.info["exchanges"], cal.info["cpu_time_s"]))
+        for m, key in (("APS014", "Decawave"), ("TWS-IFE", "TWS-IFE")):
+            for d, e in _range_test(net, res[m], n_test).items():
+                errors[key][d].append(e)
+        if net.n_devices > 3:
+            ext = extend_calibration(
+                net, res["TWS-IFE"], range(3, net.n_devices), distance_m=CAL_DISTANCE_M, options=opt
+            )
+            ext_err.append(np.asarray(ext.combined_delay_units[3:]) - true[3:])
+    delay_mc = []
+    for m, v in mc.items():
+        e = np.concatenate(v)
+        delay_mc.append(
+            {
+                "method": m,
+                "n_devices": int(e.size),
+                "mean_error_units": float(e.mean()),
+                "mean_abs_error_units": float(np.abs(e).mean()),
+                "max_abs_error_units": float(np.abs(e).max()),
+                "rms_error_units": float(np.sqrt(np.mean(e**2))),
+                "rms_error_m_range_equiv": float(np.sqrt(np.mean(e**2)) * METRES_PER_DW_UNIT),
+            }
+        )
+    if ext_err:
+        e = np.concatenate(ext_err)
+        delay_mc.append(
+            {
+                "method": "TWS-IFE + extension (devices 4-6)",
+                "n_devices": int(e.size),
+                "mean_error_units": float(e.mean()),
+                "mean_abs_error_units": float(np.abs(e).mean()),
+                "max_abs_error_units": float(np.abs(e).max()),
+                "rms_error_units": float(np.sqrt(np.mean(e**2))),
+                "rms_error_m_range_equiv": float(np.sqrt(np.mean(e**2)) * METRES_PER_DW_UNIT),
+            }
+        )
+    table3 = []
+    for method in ("Decawave", "TWS-IFE"):
+        for label, ds in (
+            ("1", (1.0,)),
+            ("3", (3.0,)),
+            ("5", (5.0,)),
+            ("7", (7.0,)),
+            ("9", (9.0,)),
+            ("3,5,7,9", (3.0, 5.0, 7.0, 9.0)),
+        ):
+            err = np.concatenate([np.concatenate(errors[method][d]) for d in ds])
+            paper = PAPER_TABLE3.get((method, label))
+            row = {
+                "method": method,
+                "distance_m": label,
+                **{f"ours_{k}": v for k, v in _stats(err).items()},
+                "paper_mean_m": paper[0] if paper else None,
+                "paper_std_m": paper[1] if paper else None,
+                "paper_iqr_m": paper[2] if paper else None,
+                "n_ranges": int(err.size),
+            }
+            table3.append(row)
+    cost = []
+    paper_cost = {
+        "APS014": None,
+        "TWS": "Theta(log2 n) * t_DS, t_DS ~ 0.1 s",
+        "TWS-IFE": "TWS + IFE (N^3 * t_DS printed; 72 DS calls for 12 steps x 3 devices x 2 signs)",
+    }
+    for m, v in method_cost.items():
+        x = np.array(v, dtype=float)
+        cost.append(
+            {
+                "method": m,
+                "exchanges_mean": float(x[:, 0].mean()),
+                "exchanges_max": float(x[:, 0].max()),
+                "air_time_s_mean": float(x[:, 0].mean() * EXCHANGE_TIME_S),
+                "cpu_time_s_mean": float(x[:, 1].mean()),
+                "paper": paper_cost[m],
+            }
+        )
+    report = {
+        "liu_table2": table2,
+        "liu_table3": table3,
+        "exchanges_and_time": cost,
+        "delay_error_monte_carlo": delay_mc,
+        "settings": {
+            "quick": quick,
+            "calibration_distance_m": CAL_DISTANCE_M,
+            "n_monte_carlo": n_mc,
+            "ranges_per_distance_per_trial": n_test,
+            "exchange_time_s": EXCHANGE_TIME_S,
+            "options": opt.__dict__,
+            "runtime_s": time.perf_counter() - t_start,
+        },
+    }
+    return report
+
+
+class Config(BaseModel):
+    """No settings: the devices, seeds and campaign sizes are fixed (quick / full)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def run(cfg: Config, out: Path, quick: bool = False) -> Report:  # noqa: ARG001 - no settings; the registry writes
+    """Seed 000 Tables II and III beside ours, the delay-error Monte Carlo and the cost per method."""
+    report = liu_tables(quick)
+    return Report("calib_liu", report, markdown(report))
+
+
+def summary(rep: dict) -> dict:
+    """What the script prints: Table III (pooled distances) and the run time."""
+    return {"liu_table3": [{k: r[k] for k in ("method", "distance_m", "ours_mean_m", "ours_std_m", "paper_mean_m")}
+                           for r in rep["liu_table3"] if r["distance_m"] in ("1", "3,5,7,9")],
+            "runtime_s": rep["settings"]["runtime_s"]}
+
+
+def markdown(r: dict) -> str:
+    """report.md of :func:`liu_tables`' numbers."""
+    lines = [
+        "# Seed 000 antenna-delay calibration, simulated (experiments/calib_liu.py)",
+        "",
+        "## Table II: combined delays (DW units)",
+        "",
+        "| test | method | device | ours | true | ours - true | paper |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for x in r["liu_table2"]:
+        lines.append(
+            f"| {x['test']} | {x['method']} | {x['device']} | {x['ours_units']:.1f} | {x['true_units']:.2f} "
+            f"| {x['ours_error_units']:+.1f} | {x['paper_units']} |"
+        )
+    lines += [
+        "",
+        "## Table III: range error after calibration (m), e = d' - d",
+        "",
+        "| method | distance | ours mean | ours mean abs | ours std | ours IQR | paper mean | paper std | paper IQR |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for x in r["liu_table3"]:
+        p = [
+            ("-" if x[k] is None else f"{x[k]:.2f}")
+            for k in ("paper_mean_m", "paper_std_m", "paper_iqr_m")
+        ]
+        lines.append(
+            f"| {x['method']} | {x['distance_m']} | {x['ours_mean_m']:+.3f} | {x['ours_mean_abs_m']:.3f} | "
+            f"{x['ours_std_m']:.3f} | {x['ours_iqr_m']:.3f} | {p[0]} | {p[1]} | {p[2]} |"
+        )
+    lines += [
+        "",
+        "## Delay estimation error, Monte Carlo (DW units)",
+        "",
+        "| method | devices | mean | mean abs | max abs | rms | rms (m) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for x in r["delay_error_monte_carlo"]:
+        lines.append(
+            f"| {x['method']} | {x['n_devices']} | {x['mean_error_units']:+.2f} | {x['mean_abs_error_units']:.2f} "
+            f"| {x['max_abs_error_units']:.1f} | {x['rms_error_units']:.2f} | {x['rms_error_m_range_equiv']:.4f} |"
+        )
+    lines += [
+        "",
+        "## Exchanges and time per calibration",
+        "",
+        "| method | exchanges (mean) | air time (s, 1.67 ms/exchange) | CPU (s) |",
+        "|---|---|---|---|",
+    ]
+    for x in r["exchanges_and_time"]:
+        lines.append(
+            f"| {x['method']} | {x['exchanges_mean']:.0f} | {x['air_time_s_mean']:.2f} | {x['cpu_time_s_mean']:.3f} |"
+        )
+    lines += [
+        "",
+        f"Runtime {r['settings']['runtime_s']:.1f} s, quick={r['settings']['quick']}.",
+        "",
+    ]
+    return "\n".join(lines)
