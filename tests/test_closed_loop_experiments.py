@@ -47,3 +47,9 @@ def test_closed_loop_script_quick(tmp_path, monkeypatch, script, dataset, min_ga
         assert cir["after"]["condition_distance"] <= cir["before"]["condition_distance"]
         assert (tmp_path / "fitted" / "kolakowski2018_channel.yaml").exists()
         assert sim["setup"] == "CIR-level fitted setup"
+    # the markdown tables of docs/closed_loop_results.md (experiments/closed_loop_tables.py)
+    from uwbml.experiments.closed_loop_common import markdown_tables
+
+    md = markdown_tables([tmp_path / "o"])
+    assert md.startswith(f"### {rep['dataset']} ({rep['n_rows']} ranges") and "**From geometry only**" in md
+    assert md.count("\n| ") >= 1 + len(rep["steps"]) and ("**CIR level**" in md) == (dataset == "kolakowski2018")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -64,3 +66,29 @@ def test_bad_input_is_named():
         fit_exponential_nugget([0.5, 1.0], [0.5, 0.4], [10, 10])
     with pytest.raises(ValueError, match="increasing"):
         correlation_by_path_length(df, bins=[0.0, 1.0, 0.5])
+
+
+# ---- the registered experiment (uwbml.experiments.measure_error_correlation) ----------------
+def test_experiment_without_the_recordings_is_skipped(tmp_path):
+    from uwbml.experiments import run_experiment
+
+    rep = json.loads(run_experiment("measure_error_correlation", tmp_path / "o", config={"data_root": str(tmp_path)}).read_text())
+    assert "Hanyang 2025 dynamic" in rep["skipped"] and not (tmp_path / "o" / "error_correlation.yaml").exists()
+
+
+def test_experiment_on_the_recordings_leaves_the_committed_config(tmp_path):
+    """The real run (~10 s): report, figure and the config in the report folder; configs/ untouched
+    without --write-config, and the committed config is what this measurement gives."""
+    from conftest import require_data
+
+    from uwbml.experiments import run_experiment
+    from uwbml.paths import config_dir
+
+    require_data("hanyang2025", "Dynamic_measurements", what="hanyang2025 dynamic runs")
+    committed = config_dir("fitted") / "error_correlation.yaml"
+    before = committed.read_text()
+    rep = json.loads(run_experiment("measure_error_correlation", tmp_path / "o", quick=True).read_text())
+    assert rep["median_session"]["n_sessions"] >= 2 and rep["figures"] == ["figures/correlation.png"]
+    assert (tmp_path / "o" / "figures" / "correlation.png").stat().st_size > 0
+    assert committed.read_text() == before
+    assert (tmp_path / "o" / "error_correlation.yaml").read_text() == before

@@ -142,3 +142,24 @@ def test_quick_comparison_on_real_data(quick_rows) -> None:
             # 1.0-5.5 m, ESKF 1.0-1.5 m), while a wrong frame, time offset or anchor
             # order gives tens of metres.
             assert ours["rmse_m"] < 10.0 and theirs["rmse_m"] < 10.0, (run, name, ours["rmse_m"], theirs["rmse_m"])
+
+
+# ---- the registered experiment (uwbml.experiments.hanyang_dynamic) ----------------------
+def test_experiment_without_data_writes_an_empty_report(tmp_path: Path) -> None:
+    import json
+
+    from uwbml.experiments import run_experiment
+
+    with pytest.warns(UserWarning, match="not found"):
+        path = run_experiment("hanyang_dynamic", tmp_path / "o", config={"data_root": str(tmp_path)}, quick=True)
+    assert json.loads(path.read_text())["rows"] == []
+    assert "No rows" in (tmp_path / "o" / "report.md").read_text()
+
+
+def test_experiment_markdown_has_one_line_per_row(quick_rows) -> None:
+    from uwbml.experiments.hanyang_dynamic import markdown, summary
+
+    rows, _ = quick_rows
+    lines = [line for line in markdown({"rows": rows}).splitlines() if line.startswith("| ")]
+    assert len(lines) == 1 + len(rows)  # the header, then one per (run, method)
+    assert summary({"rows": rows})["rmse_m"]["LOS/Trajectory_A/Case_1"]["none"] == rows[0]["rmse_m"]

@@ -65,7 +65,6 @@ PEB
 from __future__ import annotations
 
 import os
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -558,23 +557,3 @@ def hanyang_dynamic_comparison(
         row["range_std_source"] = source
     return rows
 
-
-def _main() -> None:  # pragma: no cover - manual report
-    import json
-    import sys
-
-    t0 = time.perf_counter()
-    rows = hanyang_dynamic_comparison(quick="--quick" in sys.argv)
-    for r in rows:
-        print(
-            f"{r['run']:26s} {r['method']:24s} d={r['dims']} rmse={r['rmse_m']:.3f} "
-            f"h={r['rmse_h_m']:.3f} p95={r['p95_m']:.3f} n={r['n_epochs']} "
-            f"fail={r['n_failed']} peb={r['peb_m']:.3f}"
-        )
-    print(f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)
-    if "--json" in sys.argv:
-        print(json.dumps(rows, indent=1))
-
-
-if __name__ == "__main__":  # pragma: no cover
-    _main()
