@@ -6,6 +6,9 @@ layer can use it: the diagnosis and calibration reports, the evaluations, the ex
 * :func:`jsonable` turns numpy scalars and arrays, tuples and non-string keys into JSON
   types, and non-finite floats into ``null`` (strict JSON has no NaN);
 * :func:`write_json` writes that, indented, and refuses anything else;
+* :class:`Report` is one report (the numbers, the markdown and the figures), written as
+  ``report.json`` / ``report.md`` / ``figures/*.png``: what a registered experiment returns
+  and what the diagnosis, demo and evaluations write through;
 * :func:`subplots` makes a :class:`matplotlib.figure.Figure` with axes, object-oriented:
   no pyplot state and no switch of the user's backend (``fig.savefig`` renders with Agg).
 """
@@ -15,12 +18,13 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["jsonable", "subplots", "write_json"]
+__all__ = ["Report", "jsonable", "subplots", "write_json"]
 
 
 def jsonable(x: Any) -> Any:
@@ -84,3 +88,42 @@ def subplots(nrows: int = 1, ncols: int = 1, *, figsize=None, what: str = "the f
 
     fig = Figure(figsize=figsize)
     return fig, fig.subplots(nrows, ncols, **kw)
+
+
+@dataclass
+class Report:
+    """A written or writable report.
+
+    Attributes
+    ----------
+    name : str
+        What produced it (an experiment's registered name).
+    data : dict
+        The numbers, JSON-able after :func:`uwbml.reporting.jsonable`.
+    markdown : str
+        The human-readable report.
+    figures : dict of str -> matplotlib.figure.Figure
+        File stem -> figure, saved as ``figures/<stem>.png``.
+    """
+
+    name: str
+    data: dict[str, Any]
+    markdown: str = ""
+    figures: dict[str, Any] = field(default_factory=dict)
+
+    def write(self, out: str | Path, *, dpi: int = 110) -> Path:
+        """Write ``report.json``, ``report.md`` and the figures into ``out``; returns the JSON path."""
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        written = []
+        if self.figures:
+            (out / "figures").mkdir(exist_ok=True)
+            for stem, fig in self.figures.items():
+                fig.savefig(out / "figures" / f"{stem}.png", dpi=dpi)
+                written.append(f"figures/{stem}.png")
+        data = dict(self.data)
+        if written:
+            data.setdefault("figures", written)
+        path = write_json(out / "report.json", data)
+        (out / "report.md").write_text(self.markdown if self.markdown.endswith("\n") or not self.markdown else self.markdown + "\n")
+        return path

@@ -13,7 +13,7 @@ import pandas as pd
 
 from uwbml.io.derived import derived_columns
 
-from ..reporting import jsonable
+from ..reporting import Report, jsonable
 from .structure import expand_diag
 
 __all__ = ["write_diagnosis_report", "REPORT_KEYS"]
@@ -289,7 +289,4 @@ def write_diagnosis_report(report: dict[str, Any], out_dir: str | os.PathLike, d
         payload["figures"] = figures
     if skipped:
         payload["figures_skipped"] = skipped
-    path = out / "report.json"
-    path.write_text(json.dumps(payload, indent=2) + "\n")
-    (out / "report.md").write_text(_markdown(payload, figures))
-    return path
+    return Report("diagnose", payload, _markdown(payload, figures)).write(out)

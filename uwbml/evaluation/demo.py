@@ -17,7 +17,6 @@ separate simulated LOS run at 2, 5 and 10 m, and reports raw errors too.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -113,8 +112,9 @@ def run_demo(out_dir: str | Path = "out/demo", *, quick: bool = False, seed: int
     report["closed_loop"] = closed_loop_section(out / "closed_loop_hanyang")
     report["cross_platform"] = cross_platform_section(out / "cross_platform", progress=progress)
     report["runtime_s"] = round(time.time() - t0, 1)
-    (out / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
-    (out / "report.md").write_text(_markdown(report))
+    from .report import Report
+
+    Report("demo", report, _markdown(report)).write(out)  # strict JSON: a NaN statistic is null
     return report
 
 
