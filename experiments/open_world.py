@@ -1,188 +1,25 @@
 """Run the diagnosis loop on every open-world family (effects nobody declared to it).
 
-Every family of :data:`uwbml.diagnosis.open_world.FAMILIES` x seeds, and each real-data
-injection of :data:`~uwbml.diagnosis.open_world.REAL_CASES` (when the shared data are under
-the data root; the reference there is the loop's final RMSE on the clean frame), goes
-through :func:`uwbml.diagnosis.diagnose` (``rng=0``) and
-:func:`~uwbml.diagnosis.open_world.check_case` (final RMSE within 1.3x of the injected noise,
-every injected effect named or honestly "ambiguous", no wrong library claim).
-
-Writes ``OUT/report.json`` (one record per case, plus the summary) and ``OUT/report.md``
-(a table: family, seed, noise, baseline, final, ratio, verdict, steps as
-mechanism/scope/explained, ok) and prints the summary as JSON.  Exit status 0 when every case
-ran (whether or not it passed), 1 when the loop raised on some case.
-
-Usage::
-
-    python experiments/open_world.py --out out/open_world [--seeds N] [--quick]
-        [--families a,b] [--no-real] [--data-root DIR]
-
-``--quick`` (used by the test suite): one seed and no real data unless asked.
+The registered experiment ``open_world``: options, outputs and details in
+``uwbml/experiments/open_world.py`` (``python experiments/open_world.py --help``).  Exit
+status 1 when the loop raised on some case, as before.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
-import time
-import traceback
-from pathlib import Path
 
-from uwbml.diagnosis.open_world import (
-    FAMILIES,
-    REAL_CASES,
-    OpenWorldCase,
-    check_case,
-    inject_real,
-    make_case,
-    real_frame,
-)
+from uwbml.experiments import cli_main
+from uwbml.experiments.open_world import exit_status
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", required=True, type=Path, help="report directory")
-    p.add_argument("--seeds", type=int, default=2, help="seeds 0..N-1 per family (default 2)")
-    p.add_argument("--quick", action="store_true", help="one seed, no real data")
-    p.add_argument("--families", default=None, help="comma-separated subset of the families")
-    p.add_argument("--no-real", action="store_true", help="skip the real-data injections")
-    p.add_argument("--data-root", default=None, help="data root of the shared datasets")
-    return p
-
-
-def _record(
-    case: OpenWorldCase, rep: dict | None, res: dict | None, error: str | None, wall_s: float
-) -> dict:
-    base = (rep or {}).get("baseline", {}).get("rmse_m", math.nan)
-    return {
-        "case": case.name,
-        "family": case.family,
-        "seed": case.seed,
-        "n_rows": len(case.frame),
-        "noise_m": case.noise_m,
-        "reference_m": res["reference_m"] if res else math.nan,
-        "baseline_m": base,
-        "final_m": res["final_m"] if res else math.nan,
-        "noise_floor_m": (rep or {}).get("noise_floor_m", math.nan),
-        "ratio": res["ratio"] if res else math.nan,
-        "verdict": (rep or {}).get("verdict", "?"),
-        "steps": res["steps"] if res else [],
-        "matched": res["matched"] if res else [],
-        "wrong": res["wrong"] if res else [],
-        "ok": bool(res and res["ok"]),
-        "error": error,
-        "components": [
-            {
-                "description": c.description,
-                "accept": [list(p) for p in c.accept],
-                "explained": c.explained,
-                "amplitude_m": c.amplitude_m,
-            }
-            for c in case.components
-        ],
-        "description": case.description,
-        "wall_s": wall_s,
-    }
-
-
-def _run(case: OpenWorldCase, diagnose, *, reference_m=None, background=()) -> dict:
-    t0 = time.perf_counter()
-    rep = res = err = None
-    try:
-        rep = diagnose(case.frame, rng=0)
-        res = check_case(rep, case, reference_m=reference_m, background=background)
-    except Exception as exc:  # a crash is a result here: record it, go on with the others
-        err = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"
-    rec = _record(case, rep, res, err, time.perf_counter() - t0)
-    status = "ok" if rec["ok"] else ("ERROR" if err else "fail")
-    print(
-        f"{case.name}: {status} final/ref {rec['ratio']:.2f} steps {rec['steps']}", file=sys.stderr
-    )
-    return rec
-
-
-def _fmt(x: float, digits: int = 4) -> str:
-    return "nan" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
-
-
-def _markdown(records: list[dict], summary: dict) -> str:
-    lines = [
-        "# Open-world diagnosis",
-        "",
-        f"{summary['n_ok']} of {summary['n_cases']} cases ok ({summary['n_errors']} errors). "
-        "A case is ok when the final out-of-sample RMSE is within 1.3x of the injected noise "
-        "(real data: of the loop's final RMSE on the clean frame), every injected effect is named "
-        "(or the step says 'ambiguous' with it among the alternatives) and no step claims a wrong "
-        "library explanation.",
-        "",
-        "| family | seed | noise (m) | baseline (m) | final (m) | ratio | verdict | steps | ok |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in records:
-        noise = r["noise_m"] if math.isfinite(r["noise_m"]) else r["reference_m"]
-        steps = "<br>".join(r["steps"]) or ("error" if r["error"] else "none")
-        lines.append(
-            f"| {r['family']} | {r['seed']} | {_fmt(noise)}{'' if math.isfinite(r['noise_m']) else ' (clean)'} "
-            f"| {_fmt(r['baseline_m'])} | {_fmt(r['final_m'])} | {_fmt(r['ratio'], 2)} | {r['verdict']} "
-            f"| {steps} | {'yes' if r['ok'] else 'ERROR' if r['error'] else 'no'} |"
-        )
-    lines += ["", "## Cases", ""]
-    lines += [f"- **{r['case']}**: {r['description']}" for r in records]
-    return "\n".join(lines) + "\n"
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    if args.seeds < 1:
-        raise SystemExit(f"--seeds must be >= 1, got {args.seeds}")
-    names = (
-        list(FAMILIES)
-        if args.families is None
-        else [n.strip() for n in args.families.split(",") if n.strip()]
-    )
-    unknown = [n for n in names if n not in FAMILIES]
-    if unknown:
-        raise SystemExit(f"unknown families {unknown}; choose from {', '.join(FAMILIES)}")
-    seeds = [0] if args.quick else list(range(args.seeds))
-    from uwbml.diagnosis import diagnose  # heavy: after argument errors
-
-    records = [_run(make_case(n, s), diagnose) for n in names for s in seeds]
-    if not (args.no_real or args.quick):
-        clean: dict[str, dict] = {}
-        for dataset, effect in REAL_CASES:
-            case = inject_real(dataset, effect, 0, root=args.data_root)
-            if case is None:
-                print(f"{dataset}: not under the data root; skipped", file=sys.stderr)
-                continue
-            if dataset not in clean:
-                clean[dataset] = diagnose(real_frame(dataset, args.data_root), rng=0)
-            records.append(
-                _run(
-                    case,
-                    diagnose,
-                    reference_m=clean[dataset]["final"]["rmse_m"],
-                    background=clean[dataset]["steps"],
-                )
-            )
-    summary = {
-        "n_cases": len(records),
-        "n_ok": sum(r["ok"] for r in records),
-        "n_errors": sum(r["error"] is not None for r in records),
-        "by_family": {
-            f: f"{sum(r['ok'] for r in records if r['family'] == f)}/{sum(r['family'] == f for r in records)}"
-            for f in dict.fromkeys(r["family"] for r in records)
-        },
-        "failed": [r["case"] for r in records if not r["ok"]],
-    }
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "report.json").write_text(
-        json.dumps({"summary": summary, "cases": records}, indent=2, default=float)
-    )
-    (args.out / "report.md").write_text(_markdown(records, summary))
-    print(json.dumps(summary, indent=2))
-    return 1 if summary["n_errors"] else 0
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    cli_main("open_world", argv)
+    out = argparse.ArgumentParser(add_help=False)
+    out.add_argument("--out")
+    return exit_status(out.parse_known_args(argv)[0].out)
 
 
 if __name__ == "__main__":

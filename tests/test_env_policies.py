@@ -219,7 +219,7 @@ def test_quick_experiment_writes_the_issue_keys(quick_report):
     anchor = {r["name"]: r for r in rep["policies"] if r["env"] == "uwbml/AnchorSelection-v0"}
     # the hindsight oracle is the best in reward on the held-out floor plans
     assert all(anchor["oracle"]["reward"] >= r["reward"] for r in anchor.values())
-    for f in ("report.md", "fig_tradeoff.png", "fig_training.png", "policy_anchor/policy.json"):
+    for f in ("report.md", "figures/fig_tradeoff.png", "figures/fig_training.png", "policy_anchor/policy.json"):
         assert (out / f).exists(), f
     assert rep["runtime_s"] < 90
 
@@ -309,10 +309,28 @@ def test_lagged_oracle_is_the_hindsight_oracle_when_errors_do_not_change():
         env2.unwrapped.evaluate_subsets(np.ones((1, N), bool), errors_m=np.zeros(N - 1))
 
 
-@pytest.mark.parametrize("extra,message", [(["--n-train", "0"], "--n-train must be >= 1"),
-                                           (["--n-train", "2", "--dagger-iters", "3"], "cannot exceed"),
-                                           (["--error-model", "bogus"], "invalid choice")])
-def test_experiment_rejects_bad_options(tmp_path, capsys, extra, message):
+@pytest.mark.parametrize("extra,message", [(["--error-model", "bogus"], "invalid choice"),
+                                           (["--env-option"], "expected at least one")])
+def test_experiment_rejects_bad_flags(tmp_path, capsys, extra, message):
     assert _run_experiment(tmp_path, *extra) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "report.json").exists()
+
+
+@pytest.mark.parametrize("extra,message", [(["--n-train", "0"], "'n_train': Input should be greater than or equal to 1"),
+                                           (["--n-train", "2", "--dagger-iters", "3"], "cannot exceed"),
+                                           (["--env-option", "nokey"], "--env-option needs KEY=VALUE")])
+def test_experiment_rejects_bad_settings(tmp_path, extra, message):
+    from uwbml.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=message):
+        _run_experiment(tmp_path, *extra)
+    assert not (tmp_path / "report.json").exists()
+
+
+def test_experiment_joins_repeated_env_options():
+    """``--env-option a=1 --env-option b=2`` (the flag repeated, as before the registry) is one list."""
+    join = runpy.run_path(str(repo_root() / "experiments" / "train_anchor_policy.py"))["join_repeated"]
+    argv = ["--out", "o", "--env-option", "a=1", "--quick", "--env-option", "b=2", "--env-option=c=3"]
+    assert join(argv) == ["--out", "o", "--env-option", "a=1", "b=2", "c=3", "--quick"]
+    assert join(["--out", "o"]) == ["--out", "o"]
