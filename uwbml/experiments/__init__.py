@@ -10,20 +10,34 @@ experiment has moved (issue 17).
 from __future__ import annotations
 
 import importlib
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
-from ..errors import ConfigError
+from ..errors import ConfigError, UwbmlError
 
 __all__ = ["EXPERIMENTS", "cli_main", "describe", "load_config", "run_experiment", "written_report"]
 
 #: registered name -> module
 EXPERIMENTS: dict[str, str] = {
+    "calib_depreter": "uwbml.experiments.calib_depreter",
+    "calib_liu": "uwbml.experiments.calib_liu",
     "calib_p2": "uwbml.experiments.calib_p2",
+    "calib_smaoui": "uwbml.experiments.calib_smaoui",
+    "calibrate_obstacles": "uwbml.experiments.calibrate_obstacles",
     "closed_loop_hanyang": "uwbml.experiments.closed_loop_hanyang",
     "closed_loop_kolakowski": "uwbml.experiments.closed_loop_kolakowski",
+    "cross_dataset": "uwbml.experiments.cross_dataset",
+    "cross_platform": "uwbml.experiments.cross_platform",
+    "hanyang_dynamic": "uwbml.experiments.hanyang_dynamic",
+    "measure_error_correlation": "uwbml.experiments.measure_error_correlation",
+    "open_world": "uwbml.experiments.open_world",
+    "p4_cir_ceiling": "uwbml.experiments.p4_cir_ceiling",
+    "p4_self_learning": "uwbml.experiments.p4_self_learning",
+    "policy_selection": "uwbml.experiments.policy_selection",
     "tdoa_table6": "uwbml.experiments.tdoa_table6",
+    "train_anchor_policy": "uwbml.experiments.train_anchor_policy",
 }
 
 
@@ -106,7 +120,8 @@ def cli_main(name: str, argv: list[str] | None = None) -> int:
     """``python experiments/<name>.py``: ``--out DIR [--quick] [--config FILE]`` plus one flag per
     ``Config`` field (``--data-root DIR``, ``--write-config PATH``, ``--seed N``; a boolean field
     ``cir`` gives ``--cir`` / ``--no-cir``), which override the file.  Prints the experiment's
-    ``summary`` of the report (or the report path) as JSON."""
+    ``summary`` of the report (or the report path) as JSON.  A package error (a bad setting, bad
+    data) is printed as one line and gives exit status 2."""
     import argparse
     import json
 
@@ -127,8 +142,12 @@ def cli_main(name: str, argv: list[str] | None = None) -> int:
                             help=info.description)
     args = vars(ap.parse_args(argv))
     out, quick, config = args.pop("out"), args.pop("quick"), args.pop("config")
-    base = dict(load_config(name, config).model_dump()) if config else {}
-    path = run_experiment(name, out, config={**base, **args}, quick=quick)
+    try:
+        base = dict(load_config(name, config).model_dump()) if config else {}
+        path = run_experiment(name, out, config={**base, **args}, quick=quick)
+    except UwbmlError as exc:  # a one-line error and exit status 2, like a usage error of the flags
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        return 2
     rep = json.loads(path.read_text())
     summary = getattr(mod, "summary", None)
     print(json.dumps(summary(rep) if summary else {"report": str(path)}, indent=2, default=float))
