@@ -49,18 +49,25 @@ import json
 import time
 from collections import defaultdict
 from pathlib import Path
-from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
-from pydantic import BaseModel, ConfigDict, Field
 
-from ..config_files import read_yaml_mapping, validate_model
-from ..errors import ConfigError, InvalidValueError
-from ..reporting import jsonable
+from ..errors import InvalidValueError
+from ..features.link_budget import LinkBudgetFeatures
+from ..reporting import Report, jsonable
 from ..rng import child_seed
+from .cross_platform_config import (
+    VISIBLE_ATTENUATION_DB,
+    CrossPlatformConfig,
+    LodoSpec,
+    LoeoSpec,
+    PipelineSpec,
+    SimToRealSpec,
+    SplitSpec,
+    load_cross_platform_config,
+)
 from .cross_platform_data import (
-    CampaignSpec,
     calibration_frame,
     check_splits,
     kolakowski_calibrated_setup,
@@ -70,6 +77,7 @@ from .cross_platform_data import (
     range_error,
     simulate_campaign,
 )
+from .cross_platform_report import heatmaps, markdown
 
 __all__ = [
     "PipelineSpec",
@@ -83,155 +91,6 @@ __all__ = [
     "classifier_metrics",
     "run_evaluation",
 ]
-
-
-# ---------------------------------------------------------------------------
-# configuration
-# ---------------------------------------------------------------------------
-class PipelineSpec(BaseModel):
-    """One representation + estimator (+ calibration) to evaluate.
-
-    Attributes
-    ----------
-    name : str
-        Unique label in the report.
-    model : {"rf", "gbt", "mlp", "cnn"}
-    representation : str
-        A name of :data:`uwbml.features.representation.REPRESENTATIONS`.
-    calibration : {"none", "los_offset"}
-        See the module docstring.
-    params : dict
-        Estimator parameters (:func:`~uwbml.models.estimators.make_estimator`).
-    quick_params : dict
-        Overrides of ``params`` in quick mode.
-    representation_params : dict
-    classify : bool
-        Also train an NLOS classifier (same estimator family, task ``classify``).
-    classifier_params : dict
-    augment : {"none", "link_budget"}
-        ``link_budget``: append :class:`LinkBudgetFeatures` (measured distance and the
-        first-path / peak loss relative to the device's calibrated LOS link budget).
-    drop_features : tuple of str
-        Columns of the representation left out (e.g. absolute SNRs, which depend on a
-        chip's link budget).
-    """
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-    name: str
-    model: str
-    representation: str
-    calibration: Literal["none", "los_offset"] = "none"
-    params: dict[str, Any] = Field(default_factory=dict)
-    quick_params: dict[str, Any] = Field(default_factory=dict)
-    representation_params: dict[str, Any] = Field(default_factory=dict)
-    classify: bool = False
-    classifier_params: dict[str, Any] = Field(default_factory=dict)
-    augment: Literal["none", "link_budget"] = "none"
-    drop_features: tuple[str, ...] = ()
-
-
-class SplitSpec(BaseModel):
-    """P3's location splits: ``n_test`` test and ``n_val`` validation locations per split."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-    n_splits: int = Field(default=10, ge=1)
-    n_test: int = Field(default=1, ge=1)
-    n_val: int = Field(default=1, ge=1)
-
-
-class SimToRealSpec(BaseModel):
-    """Sim-to-real check on Kolakowski 2018 (real DW1000).
-
-    ``calibration_sessions`` LOS recordings (chosen by seed) give the real device's
-    antenna-delay offset and are left out of the evaluation; ``training_sets``:
-    ``stock`` (the campaign's simulated DW1000 rows) and/or ``cir_calibrated`` (the same
-    campaign simulated with ``configs/fitted/kolakowski2018_channel.yaml``).
-    """
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-    enabled: bool = True
-    train_device: str = "dw1000"
-    pipelines: tuple[str, ...] | None = None
-    training_sets: tuple[Literal["stock", "cir_calibrated"], ...] = ("stock", "cir_calibrated")
-    calibration_sessions: int = Field(default=2, ge=1)
-    n_val: int = Field(default=3, ge=1)
-    data_root: str | None = None
-
-
-class LoeoSpec(BaseModel):
-    """Leave-one-environment-out: every pipeline listed (default all), every device pair."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-    enabled: bool = True
-    pipelines: tuple[str, ...] | None = None
-    n_val: int = Field(default=3, ge=1)
-
-
-class LodoSpec(BaseModel):
-    """Leave-one-device-out: train on the other devices' training locations, test on the held-out device."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-    enabled: bool = True
-    pipelines: tuple[str, ...] | None = None
-
-
-class CrossPlatformConfig(BaseModel):
-    """The whole experiment (``configs/experiments/cross_platform.yaml``).
-
-    ``quick`` holds overrides applied by ``run_evaluation(..., quick=True)``: keys
-    ``campaign``, ``splits``, ``sim_to_real``, ``leave_one_environment_out`` (merged
-    into the sections of the same name) and ``pipelines`` (a list of names to keep).
-    """
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-    name: str = "cross_platform"
-    seed: int = Field(default=0, ge=0, description="random seed (numpy SeedSequence entropy: a non-negative integer)")
-    campaign: CampaignSpec = CampaignSpec()
-    splits: SplitSpec = SplitSpec()
-    pipelines: tuple[PipelineSpec, ...]
-    sim_to_real: SimToRealSpec = SimToRealSpec()
-    leave_one_environment_out: LoeoSpec = LoeoSpec()
-    leave_one_device_out: LodoSpec = LodoSpec(enabled=False)
-    cache_dir: str | None = None
-    quick: dict[str, Any] = Field(default_factory=dict)
-
-    def quick_version(self) -> CrossPlatformConfig:
-        q = dict(self.quick)
-        raw = self.model_dump(mode="python")
-        for key in ("campaign", "splits", "sim_to_real", "leave_one_environment_out", "leave_one_device_out"):
-            if key in q:
-                raw[key] = {**raw[key], **q.pop(key)}
-        keep = q.pop("pipelines", None)
-        names = [p["name"] for p in raw["pipelines"]]
-        if keep is not None:
-            unknown = sorted(set(keep) - set(names))
-            if unknown:  # a typo must not silently empty a section (issue 16)
-                raise ConfigError(f"quick.pipelines: unknown pipeline(s) {unknown}; defined: {names}")
-            raw["pipelines"] = [p for p in raw["pipelines"] if p["name"] in keep]
-            names = [p["name"] for p in raw["pipelines"]]
-        for key in ("sim_to_real", "leave_one_environment_out", "leave_one_device_out"):
-            sec = (raw.get(key) or {}).get("pipelines") or ()
-            missing = sorted(set(sec) - set(names))
-            if missing:
-                raise ConfigError(f"quick.{key}.pipelines: {missing} not among the quick run's pipelines {names}")
-        if q:
-            raise InvalidValueError(f"unknown quick override(s) {sorted(q)}")
-        raw["pipelines"] = [{**p, "params": {**p["params"], **p["quick_params"]}} for p in raw["pipelines"]]
-        raw["quick"] = {}
-        return CrossPlatformConfig.model_validate(raw)
-
-
-def load_cross_platform_config(path: str | Path) -> CrossPlatformConfig:
-    """Read and validate the experiment YAML."""
-    cfg = validate_model(CrossPlatformConfig, read_yaml_mapping(path, "cross-platform config"), "cross-platform config", path)
-    names = [p.name for p in cfg.pipelines]
-    if len(set(names)) != len(names):
-        raise InvalidValueError(f"{path}: pipeline names must be unique, got {names}")
-    for sec in (cfg.sim_to_real.pipelines, cfg.leave_one_environment_out.pipelines, cfg.leave_one_device_out.pipelines):
-        unknown = sorted(set(sec or ()) - set(names))
-        if unknown:
-            raise InvalidValueError(f"{path}: unknown pipeline(s) {unknown}; defined: {names}")
-    return cfg
 
 
 # ---------------------------------------------------------------------------
@@ -315,85 +174,6 @@ class _Features:
                 self._cache.clear()
             self._cache[key] = np.asarray(rep.transform(self.frames[source]), dtype=np.float32)
         return self._cache[key]
-
-
-class LinkBudgetFeatures:
-    """A representation plus the link budget of each range, calibrated per device.
-
-    A material on the direct path attenuates it (``configs/obstacles/materials.yaml``:
-    drywall ~0.2 dB, concrete ~5 dB, metal / human ~35-40 dB) and that attenuation is a
-    property of the channel, not of the chip -- but it is invisible in a CIR shape
-    normalised to its own noise floor or peak, and a raw power is in chip units.  The
-    LOS calibration that fixes the antenna delay (known distances, LOS) also gives each
-    chip's LOS link budget: ``b_fp = median(fp_snr_db + 20 log10 d)`` over its
-    calibration rows (``fp_snr_db`` = first-path power over the CIR's own noise floor on
-    the agnostic grid, :data:`uwbml.features.representation.AGNOSTIC_FEATURES`; free-space
-    ``20 log10 d`` of the direct path), likewise ``b_peak``.  Appended features:
-
-    * ``measured_distance_m`` (metres on every chip);
-    * ``fp_loss_db = b_fp - (fp_snr_db + 20 log10 d_meas)``: first-path loss beyond free
-      space, dB (about 0 in LOS, the obstruction's attenuation otherwise);
-    * ``peak_loss_db`` likewise for the strongest path.
-
-    Parameters
-    ----------
-    base : Representation
-        From :func:`uwbml.features.representation.make_representation`.
-    budget : dict
-        Device -> ``{"fp": b_fp, "peak": b_peak}`` (dB), see :meth:`calibrate`.
-    """
-
-    kind = "vector"
-
-    def __init__(self, base, budget: dict[str, dict[str, float]]):
-        from ..features.representation import make_representation
-
-        self.base = base
-        self.budget = {str(k): {kk: float(vv) for kk, vv in v.items()} for k, v in budget.items()}
-        self._snr = make_representation("agnostic_features")
-        self.name = f"{base.name}+link_budget"
-
-    @staticmethod
-    def calibrate(cal_frame: pd.DataFrame) -> dict[str, dict[str, float]]:
-        """Per-device LOS link budget from LOS rows at known distances (``true_distance_m``)."""
-        from ..features.representation import make_representation
-
-        rep = make_representation("agnostic_features")
-        names = list(rep.feature_names)
-        out = {}
-        for dev, g in cal_frame.groupby("device"):
-            g = g[g["condition"].astype(str) == "los"]
-            f = rep.transform(g)
-            pl = 20 * np.log10(g["true_distance_m"].to_numpy(float))
-            out[str(dev)] = {"fp": float(np.median(f[:, names.index("fp_snr_db")] + pl)),
-                             "peak": float(np.median(f[:, names.index("peak_snr_db")] + pl))}
-        return out
-
-    @property
-    def feature_names(self) -> list[str]:
-        return [*self.base.feature_names, "measured_distance_m", "fp_loss_db", "peak_loss_db"]
-
-    def fit(self, frame: pd.DataFrame, y=None):  # noqa: ARG002
-        self.base.fit(frame)
-        return self
-
-    def transform(self, frame: pd.DataFrame) -> np.ndarray:
-        X = np.asarray(self.base.transform(frame), dtype=np.float32)
-        dev = frame["device"].astype(str).to_numpy()
-        unknown = sorted(set(dev) - set(self.budget))
-        if unknown:
-            raise InvalidValueError(f"link_budget: no LOS calibration for device(s) {unknown}; calibrated: {sorted(self.budget)}")
-        f = self._snr.transform(frame)
-        names = list(self._snr.feature_names)
-        d = np.maximum(frame["measured_distance_m"].to_numpy(float), 0.1)
-        pl = 20 * np.log10(d)
-        b_fp = np.array([self.budget[x]["fp"] for x in dev])
-        b_pk = np.array([self.budget[x]["peak"] for x in dev])
-        extra = np.c_[d, b_fp - (f[:, names.index("fp_snr_db")] + pl), b_pk - (f[:, names.index("peak_snr_db")] + pl)]
-        return np.hstack([X, extra.astype(np.float32)])
-
-    def get_state(self) -> dict:
-        return {"name": self.name, "base": self.base.get_state(), "budget": self.budget}
 
 
 class _Dropped:
@@ -560,12 +340,6 @@ def _matrix(cfg, pipelines, feats, index, splits, offsets, progress) -> tuple[li
     cls = [{"pipeline": n, "model": by_name[n].model, "representation": by_name[n].representation, "train": d1, "test": d2,
             **classifier_metrics(np.concatenate(c["y"]), np.concatenate(c["p"]))} for (n, d1, d2), c in cacc.items()]
     return matrix, cls
-
-
-#: direct-path attenuation (dB) from which a material counts as leaving a trace in the CIR
-#: (``configs/obstacles/materials.yaml``: human / metal 35-40 dB and ``ndp`` do; drywall,
-#: concrete, wood and glass, 0.2-5 dB, hardly do) for the ``visible_condition`` bound
-VISIBLE_ATTENUATION_DB = 20.0
 
 
 def visible_conditions(conditions) -> dict[str, str]:
@@ -812,172 +586,6 @@ def _claims(matrix: list, cfg) -> dict:
     return out
 
 
-def _pct(x) -> str:
-    return "n/a" if x is None or not np.isfinite(x) else f"{100 * x:+.0f}%"
-
-
-def _heatmaps(matrix: list, devices: list, fig_dir: Path) -> list[str]:
-    from ..extras import require
-    from ..reporting import subplots
-
-    require("matplotlib", "the cross-platform heatmaps")
-    from matplotlib.colors import TwoSlopeNorm
-
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    files = []
-    names = list(dict.fromkeys(c["pipeline"] for c in matrix))
-    for name in names:
-        cells = {(c["train"], c["test"]): c for c in matrix if c["pipeline"] == name}
-        grid = np.full((len(devices), len(devices)), np.nan)
-        for i, a in enumerate(devices):
-            for j, b in enumerate(devices):
-                if (a, b) in cells:
-                    grid[i, j] = cells[(a, b)]["reduction"]
-        fig, ax = subplots(figsize=(5.2, 4.4))
-        im = ax.imshow(np.clip(grid, -1.0, 0.6), cmap="RdYlGn", norm=TwoSlopeNorm(vmin=-1.0, vcenter=0.0, vmax=0.6))
-        for i in range(len(devices)):
-            for j in range(len(devices)):
-                if np.isfinite(grid[i, j]):
-                    c = cells[(devices[i], devices[j])]
-                    ax.text(j, i, f"{100 * grid[i, j]:+.0f}%\n{c['mu_corr_m']:.2f}/{c['mu_init_m']:.2f}", ha="center",
-                            va="center", fontsize=7)
-        ax.set_xticks(range(len(devices)), devices)
-        ax.set_yticks(range(len(devices)), devices)
-        ax.set_xlabel("test device")
-        ax.set_ylabel("train device")
-        first = next(iter(cells.values()))
-        ax.set_title(f"{name}\n{first['model']} on {first['representation']} ({first['calibration']})", fontsize=9)
-        fig.colorbar(im, ax=ax, label="reduction of mean |error| (clipped to [-100%, 60%])")
-        fig.tight_layout()
-        fn = f"heatmap_{name}.png"
-        fig.savefig(fig_dir / fn, dpi=110)
-        files.append(f"figures/{fn}")
-    return files
-
-
-def _markdown(rep: dict, devices: list) -> str:
-    L = [f"# Cross-platform evaluation ({'quick' if rep['quick'] else 'full'})", ""]
-    camp = rep["campaign"]
-    L += [f"Simulated campaign: {camp['n_locations']} locations in {len(camp['environments'])} environments "
-          f"({', '.join(camp['environments'])}), {camp['links_per_location']} links x {camp['repeats']} repeats per location, "
-          f"devices {', '.join(devices)} (identical geometry and conditions); rows per device {camp['rows']}. "
-          f"Splits by location: {rep['splits']['n_splits']} splits of {rep['splits']['n_test']} test / "
-          f"{rep['splits']['n_val']} validation locations, the rest train, same split for every device (P3 sec. 4).",
-          "", "LOS calibration offsets (median LOS error on each device's own calibration set, m): "
-          + ", ".join(f"{d} {v:+.3f}" for d, v in camp["calibration_offsets_m"].items()), "",
-          "mu_init = mean |e|, mu_corr = mean |e - e_hat| over all test rows of all splits; reduction = 1 - mu_corr/mu_init "
-          "(P3: 22-27 % on the training device, corrected error 3-8x the initial one on other devices).", ""]
-    L += ["## Claims", ""]
-    for name, c in rep["claims"].items():
-        L.append(f"- **{name}**: diagonal reduction mean {_pct(c['diagonal_reduction_mean'])} "
-                 f"(range {', '.join(_pct(x) for x in c['diagonal_reduction_range'] or [])}); off-diagonal mean "
-                 f"{_pct(c['off_diagonal_reduction_mean'])}, min {_pct(c['off_diagonal_reduction_min'])}; "
-                 f"{c['off_diagonal_worse_than_uncorrected']}/{c['off_diagonal_pairs']} off-diagonal pairs worse than no correction; "
-                 f"all off-diagonal >= 15 %: {c['off_diagonal_all_at_least_15pct']}")
-    L.append("")
-    names = list(dict.fromkeys(c["pipeline"] for c in rep["matrix"]))
-    for name in names:
-        cells = {(c["train"], c["test"]): c for c in rep["matrix"] if c["pipeline"] == name}
-        first = next(iter(cells.values()))
-        L += [f"## {name}: {first['model']} on {first['representation']}, calibration {first['calibration']}", "",
-              "reduction (mu_corr / mu_init, m); rows = train device, columns = test device", "",
-              "| train \\ test | " + " | ".join(devices) + " |", "|---|" + "---|" * len(devices)]
-        for a in devices:
-            row = [f"{_pct(cells[(a, b)]['reduction'])} ({cells[(a, b)]['mu_corr_m']:.3f} / {cells[(a, b)]['mu_init_m']:.3f})"
-                   if (a, b) in cells else "" for b in devices]
-            L.append(f"| {a} | " + " | ".join(row) + " |")
-        if first["calibration"] == "los_offset":
-            L += ["", "calibration only (mu_cal, reduction) -> model beyond calibration (reduction_vs_calibrated):", ""]
-            L += ["| test | mu_cal (m) | calibration-only reduction |", "|---|---|---|"]
-            for b in devices:
-                c = cells.get((devices[0], b))
-                if c:
-                    L.append(f"| {b} | {c['mu_cal_m']:.3f} | {_pct(c['reduction_calibration_only'])} |")
-            L += ["", "| train \\ test | " + " | ".join(devices) + " |", "|---|" + "---|" * len(devices)]
-            for a in devices:
-                L.append(f"| {a} | " + " | ".join(_pct(cells[(a, b)].get("reduction_vs_calibrated")) if (a, b) in cells else ""
-                                                   for b in devices) + " |")
-        L += ["", f"![{name}](figures/heatmap_{name}.png)", ""]
-    if rep["classifiers"]:
-        L += ["## NLOS classifiers (balanced accuracy / AUC)", "", "| pipeline | train | " + " | ".join(devices) + " |",
-              "|---|---|" + "---|" * len(devices)]
-        cl = {(c["pipeline"], c["train"], c["test"]): c for c in rep["classifiers"]}
-        for name in dict.fromkeys(c["pipeline"] for c in rep["classifiers"]):
-            for a in devices:
-                vals = []
-                for b in devices:
-                    c = cl.get((name, a, b))
-                    vals.append("" if c is None or c["auc"] is None else f"{c['balanced_accuracy']:.2f} / {c['auc']:.2f}")
-                L.append(f"| {name} | {a} | " + " | ".join(vals) + " |")
-        L.append("")
-    bounds = rep.get("information_bounds") or []
-    if bounds:
-        diag = {}
-        for c in rep["matrix"]:
-            if c["train"] == c["test"]:
-                diag[c["test"]] = max(diag.get(c["test"], -np.inf), c["reduction"])
-        b = {(x["bound"], x["device"]): x for x in bounds}
-        L += ["## What the CIR can tell: upper bounds per test device", "",
-              "Correction = the median training error of the row's *true* condition (`condition_oracle`), or of its "
-              f"group when only obstructions that leave a trace in the CIR (direct path blocked or attenuated by >= "
-              f"{VISIBLE_ATTENUATION_DB:.0f} dB) are told apart (`visible_condition`); no model sees the condition. "
-              "A model trained on another device cannot be expected to beat the test device's own best diagonal.", "",
-              "| test device | condition oracle | visible-condition oracle | best same-device model (diagonal) |", "|---|---|---|---|"]
-        for d in devices:
-            L.append(f"| {d} | {_pct(b.get(('condition_oracle', d), {}).get('reduction'))} | "
-                     f"{_pct(b.get(('visible_condition', d), {}).get('reduction'))} | {_pct(diag.get(d))} |")
-        L.append("")
-    lo = rep["leave_one_environment_out"]
-    if lo:
-        L += ["## Leave one environment out", "",
-              "Train on the locations of the other environments, test on the held-out one. Same-device mean reduction per "
-              "held-out environment (and the mean over off-diagonal pairs):", "",
-              "| pipeline | held out | same device: " + " | ".join(devices) + " | off-diagonal mean |",
-              "|---|---|" + "---|" * (len(devices) + 1)]
-        key = {(c["pipeline"], c["held_out_environment"], c["train"], c["test"]): c for c in lo}
-        for name in dict.fromkeys(c["pipeline"] for c in lo):
-            for env in dict.fromkeys(c["held_out_environment"] for c in lo):
-                same = [_pct(key[(name, env, d, d)]["reduction"]) if (name, env, d, d) in key else "" for d in devices]
-                off = [c["reduction"] for c in lo if c["pipeline"] == name and c["held_out_environment"] == env and c["train"] != c["test"]]
-                L.append(f"| {name} | {env} | " + " | ".join(same) + f" | {_pct(float(np.mean(off)) if off else None)} |")
-        L.append("")
-    ld = rep.get("leave_one_device_out") or []
-    if ld:
-        L += ["## Leave one device out", "",
-              "Train on the training locations of the three other devices, test on the held-out device (same location "
-              "splits as the matrix): the true device-agnostic use case.", "",
-              "| pipeline | " + " | ".join(f"held out: {d}" for d in devices) + " | min |", "|---|" + "---|" * (len(devices) + 1)]
-        for name in dict.fromkeys(c["pipeline"] for c in ld):
-            cells = {c["held_out_device"]: c for c in ld if c["pipeline"] == name}
-            vals = [f"{_pct(cells[d]['reduction'])} ({cells[d]['mu_corr_m']:.3f} / {cells[d]['mu_init_m']:.3f})" if d in cells else ""
-                    for d in devices]
-            L.append(f"| {name} | " + " | ".join(vals) + f" | {_pct(min(c['reduction'] for c in cells.values()))} |")
-        L.append("")
-    s = rep["sim_to_real"]
-    L += ["## Sim-to-real (Kolakowski 2018, real DW1000)", ""]
-    if s.get("status") != "ok":
-        L += [f"Skipped: {s.get('reason')}", ""]
-    else:
-        L += [f"{s['n_eval_rows']} evaluated rows from {s['eval_sessions']} recordings ({s['conditions']}); LOS recordings "
-              f"{s['calibration_sessions']} set aside for the antenna-delay offset ({s['real_calibration_offset_m']:+.3f} m), "
-              "not evaluated. Training sets: stock simulator; cir_calibrated = simulated with "
-              "configs/fitted/kolakowski2018_channel.yaml (fitted on Kolakowski CIRs, so not blind).", "",
-              "| pipeline | training set | calibration | mu_init (m) | mu_cal (m) | mu_corr (m) | reduction | vs calibrated | "
-              "LOS / NLOS / NDP reduction | AUC |", "|---|---|---|---|---|---|---|---|---|---|"]
-        for r in s["results"]:
-            pc = " / ".join(_pct(r["per_condition"][c]["reduction"]) for c in ("los", "nlos", "ndp") if c in r["per_condition"])
-            auc = r.get("classifier", {}).get("auc")
-            L.append(f"| {r['pipeline']} | {r['training_set']} | {r['calibration']} | {r['mu_init_m']:.3f} | {r['mu_cal_m']:.3f} | "
-                     f"{r['mu_corr_m']:.3f} | {_pct(r['reduction'])} | {_pct(r['reduction_vs_calibrated'])} | {pc} | "
-                     f"{'' if auc is None else f'{auc:.2f}'} |")
-        L.append("")
-    L += [f"Runtime: {rep['runtime_s']['total']:.0f} s (simulation {rep['runtime_s']['simulate']:.0f} s, "
-          f"matrix {rep['runtime_s']['matrix']:.0f} s, leave-one-environment-out {rep['runtime_s']['loeo']:.0f} s, "
-          f"leave-one-device-out {rep['runtime_s'].get('lodo', 0):.0f} s, "
-          f"sim-to-real {rep['runtime_s']['sim_to_real']:.0f} s).", ""]
-    return "\n".join(L)
-
-
 def run_evaluation(config_path: str | Path, out_dir: str | Path, *, quick: bool = False, progress: bool = True) -> dict:
     """Run the cross-platform evaluation and write ``report.json``, ``report.md`` and heatmaps.
 
@@ -1070,12 +678,11 @@ def _run(config_path, out_dir, *, quick: bool, progress: bool) -> dict:
         "pipelines": [p.model_dump(mode="json") for p in cfg.pipelines],
         "runtime_s": {"simulate": t_sim, "matrix": t_matrix, "loeo": t_loeo, "lodo": t_lodo, "sim_to_real": t_s2r},
     }
-    figs = _heatmaps(matrix, devices, out / "figures")
+    figs = heatmaps(matrix, devices, out / "figures")
     report["figures"] = figs
     report["runtime_s"]["total"] = time.perf_counter() - t_start
     report = jsonable(report)
-    (out / "report.json").write_text(json.dumps(report, indent=1))
-    (out / "report.md").write_text(_markdown(report, devices))
+    Report("cross_platform", report, markdown(report, devices)).write(out)
     return report
 
 
