@@ -50,3 +50,31 @@ def test_error_stats_are_the_numpy_numbers():
     assert error_stats([], ("n", "rmse_m"))["n"] == 0 and np.isnan(error_stats([], ("rmse_m",))["rmse_m"])
     with pytest.raises(InvalidValueError, match="unknown error statistic"):
         error_stats(e, ("rms",))
+
+
+def test_correction_stats_are_the_expressions_the_harness_and_the_training_used():
+    """range_metrics (cross-platform) and the training's held-out metrics both come from
+    correction_stats: each value equals the numpy expression the two copies computed."""
+    from uwbml.evaluation.cross_platform import range_metrics
+    from uwbml.metrics import correction_stats
+    from uwbml.models.training import _regression_metrics
+
+    rng = np.random.default_rng(3)
+    e = rng.normal(0.2, 0.3, 500)
+    h = e + rng.normal(0.0, 0.1, 500)
+    r = e - h
+    want = {"n": 500, "mu_init_m": np.mean(np.abs(e)), "mu_corr_m": np.mean(np.abs(r)), "std_init_m": np.std(e),
+            "std_corr_m": np.std(r), "p95_init_m": np.percentile(np.abs(e), 95),
+            "p95_corr_m": np.percentile(np.abs(r), 95), "rmse_init_m": np.sqrt(np.mean(e**2)),
+            "rmse_corr_m": np.sqrt(np.mean(r**2)), "reduction": 1 - np.mean(np.abs(r)) / np.mean(np.abs(e)),
+            "corr_over_init": np.mean(np.abs(r)) / np.mean(np.abs(e))}
+    assert correction_stats(e, h) == want
+    rm = range_metrics(e, h, offset_m=0.2)
+    assert {k: rm[k] for k in rm if k in want} == {k: want[k] for k in rm if k in want}
+    assert rm["mu_cal_m"] == np.mean(np.abs(e - 0.2))
+    tm = _regression_metrics(e, h, offset_m=0.2, los=np.arange(500) < 100)
+    assert {k: tm[k] for k in tm if k in want} == {k: want[k] for k in tm if k in want}
+    assert tm["constant_offset"]["mu_corr_m"] == np.mean(np.abs(e - 0.2))
+    assert np.isnan(correction_stats(np.zeros(3), np.zeros(3))["reduction"])  # no error to reduce
+    with pytest.raises(ValueError, match="unknown correction statistic"):
+        correction_stats(e, h, ("mu_m",))

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["STATISTICS", "error_stats"]
+__all__ = ["CORRECTION_STATISTICS", "STATISTICS", "correction_stats", "error_stats"]
 
 #: what :func:`error_stats` can report (errors in metres; ``n`` and ``failed`` are counts)
 STATISTICS = {
@@ -85,3 +85,44 @@ def error_stats(err, keys=("n", "mean_m", "std_m", "rmse_m", "p95_abs_m"), *, fi
         elif k == "p95_abs_m":
             out[k] = float(np.quantile(np.abs(e), 0.95))
     return out
+
+
+#: what :func:`correction_stats` reports (metres, ``n`` a count, the last two ratios)
+CORRECTION_STATISTICS = ("n", "mu_init_m", "mu_corr_m", "std_init_m", "std_corr_m", "p95_init_m", "p95_corr_m",
+                         "rmse_init_m", "rmse_corr_m", "reduction", "corr_over_init")
+
+
+def correction_stats(e, e_hat, keys=CORRECTION_STATISTICS) -> dict:
+    """The statistics ``keys`` of a range-error correction, in the order asked.
+
+    ``e`` are the errors (measured - true, m), ``e_hat`` the predicted errors; the corrected
+    error is ``e - e_hat``.  ``mu_*`` are mean absolute errors, ``std_*`` standard deviations
+    of the signed errors (ddof 0), ``p95_*`` 95th percentiles of the absolute errors,
+    ``rmse_*`` root mean squares (``init``: ``e``, ``corr``: ``e - e_hat``);
+    ``reduction = 1 - mu_corr / mu_init`` (P3's metric) and ``corr_over_init = mu_corr / mu_init``
+    (P3's "x times larger"), NaN when ``mu_init`` is 0.  The cross-platform harness and the
+    model training report these, so the same numbers mean the same thing in both.
+    """
+    unknown = [k for k in keys if k not in CORRECTION_STATISTICS]
+    if unknown:
+        from .errors import InvalidValueError
+
+        raise InvalidValueError(f"unknown correction statistic(s) {unknown}; choose from {', '.join(CORRECTION_STATISTICS)}")
+    e = np.asarray(e, dtype=float)
+    r = e - np.asarray(e_hat, dtype=float)
+    a_init, a_corr = np.abs(e), np.abs(r)
+    mi, mc = float(a_init.mean()), float(a_corr.mean())
+    values = {
+        "n": lambda: int(e.size),
+        "mu_init_m": lambda: mi,
+        "mu_corr_m": lambda: mc,
+        "std_init_m": lambda: float(np.std(e)),
+        "std_corr_m": lambda: float(np.std(r)),
+        "p95_init_m": lambda: float(np.percentile(a_init, 95)),
+        "p95_corr_m": lambda: float(np.percentile(a_corr, 95)),
+        "rmse_init_m": lambda: float(np.sqrt(np.mean(e**2))),
+        "rmse_corr_m": lambda: float(np.sqrt(np.mean(r**2))),
+        "reduction": lambda: float(1.0 - mc / mi) if mi > 0 else float("nan"),
+        "corr_over_init": lambda: float(mc / mi) if mi > 0 else float("nan"),
+    }
+    return {k: values[k]() for k in keys}

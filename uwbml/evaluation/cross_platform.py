@@ -55,6 +55,7 @@ import pandas as pd
 
 from ..errors import InvalidValueError
 from ..features.link_budget import LinkBudgetFeatures
+from ..metrics import correction_stats
 from ..reporting import Report, jsonable
 from ..rng import child_seed
 from .cross_platform_config import (
@@ -118,15 +119,9 @@ def range_metrics(e: np.ndarray, e_hat: np.ndarray, offset_m: float | None = Non
         (``1 - mu_corr / mu_init``), ``corr_over_init`` (P3's "x times larger").
     """
     e = np.asarray(e, float)
-    r = e - np.asarray(e_hat, float)
-    mi, mc = float(np.mean(np.abs(e))), float(np.mean(np.abs(r)))
-    out = {
-        "n": int(e.size), "mu_init_m": mi, "mu_corr_m": mc,
-        "std_init_m": float(np.std(e)), "std_corr_m": float(np.std(r)),
-        "p95_init_m": float(np.percentile(np.abs(e), 95)), "p95_corr_m": float(np.percentile(np.abs(r), 95)),
-        "reduction": float(1.0 - mc / mi) if mi > 0 else float("nan"),
-        "corr_over_init": float(mc / mi) if mi > 0 else float("nan"),
-    }
+    out = correction_stats(e, e_hat, ("n", "mu_init_m", "mu_corr_m", "std_init_m", "std_corr_m", "p95_init_m",
+                                      "p95_corr_m", "reduction", "corr_over_init"))
+    mi, mc = out["mu_init_m"], out["mu_corr_m"]
     if offset_m is not None:
         mcal = float(np.mean(np.abs(e - offset_m)))
         out["mu_cal_m"] = mcal

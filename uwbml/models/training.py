@@ -48,6 +48,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from ..config_files import read_yaml_mapping, validate_model
 from ..errors import ConfigError, InvalidValueError
+from ..metrics import correction_stats
 from .predictor import Predictor, cir_row_status, needs_cir, represent, transform_rows
 
 __all__ = [
@@ -221,8 +222,10 @@ def _regression_metrics(y: np.ndarray, pred: np.ndarray, *, offset_m: float | No
     beside the model; with ``los`` (bool per row) the harm on LOS rows: the ratio of their
     mean absolute error after correction to before (> 1: the correction makes LOS worse).
     """
+    stats = correction_stats(y, pred, ("n", "mu_init_m", "mu_corr_m", "reduction", "std_corr_m", "p95_init_m",
+                                       "p95_corr_m", "rmse_init_m", "rmse_corr_m"))
     init, corr = np.abs(y), np.abs(y - pred)
-    mu_init, mu_corr = float(init.mean()), float(corr.mean())
+    mu_corr = stats["mu_corr_m"]
     extra: dict[str, Any] = {}
     if offset_m is not None:
         base = np.abs(y - offset_m)
@@ -236,18 +239,7 @@ def _regression_metrics(y: np.ndarray, pred: np.ndarray, *, offset_m: float | No
         li, lc = float(init[los].mean()), float(corr[los].mean())
         extra["los_rows"] = {"n": int(los.sum()), "mu_init_m": li, "mu_corr_m": lc,
                              "harm": float(lc / li - 1.0) if li > 0 else float("nan")}
-    return {
-        "n": int(len(y)),
-        "mu_init_m": mu_init,
-        "mu_corr_m": mu_corr,
-        "reduction": float(1.0 - mu_corr / mu_init) if mu_init > 0 else float("nan"),
-        "std_corr_m": float(np.std(y - pred)),
-        "p95_init_m": float(np.percentile(init, 95)),
-        "p95_corr_m": float(np.percentile(corr, 95)),
-        "rmse_init_m": float(np.sqrt(np.mean(y**2))),
-        "rmse_corr_m": float(np.sqrt(np.mean((y - pred) ** 2))),
-        **extra,
-    }
+    return {**stats, **extra}
 
 
 def _classification_metrics(y: np.ndarray, prob: np.ndarray, threshold: float = 0.5) -> dict[str, float]:
