@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..reporting import jsonable
+from ..reporting import Report, jsonable, write_json
 
 __all__ = ["METHODS", "SUMMARY_METHODS", "summarise_seeds", "write_report", "write_summary"]
 
@@ -71,7 +70,6 @@ def write_report(report: dict, out: Path) -> None:
         report["figures"] = _heatmaps(report, out)
     except MissingExtraError as exc:  # the tables stand without the heatmap; the report says why
         report["figures"], report["figures_skipped"] = [], str(exc)
-    (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     doms = ", ".join(f"{k} ({v['rows']} rows, {v['sessions']} sessions)" for k, v in report["domains"].items())
     skipped = "; ".join(f"{k}: {v}" for k, v in report["skipped"].items())
     L = ["# Cross-dataset benchmark", "",
@@ -118,7 +116,7 @@ def write_report(report: dict, out: Path) -> None:
     for k, m in report["models"].items():
         L.append(f"| {k} | {m['n_train']} | {m['policy']} | {m['alpha']} | {m['tau']} | {_f(m['threshold'])} |")
     L += ["", f"Runtime {report['runtime_s']} s (quick: {report['quick']}, seed {report['seed']})."]
-    (out / "report.md").write_text("\n".join(L) + "\n")
+    Report("cross_dataset", report, "\n".join(L) + "\n").write(out)
 
 
 #: methods of the across-seeds summary (the adapted ones only exist across datasets)
@@ -197,7 +195,7 @@ def write_summary(reports: list[dict], out: Path) -> dict[str, Any]:
         s["figures"] = _summary_figure(s, out)
     except MissingExtraError as exc:
         s["figures"], s["figures_skipped"] = [], str(exc)
-    (out / "summary.json").write_text(json.dumps(s, indent=2) + "\n")
+    write_json(out / "summary.json", s)
     L = ["# Cross-dataset benchmark over session splits", "",
          f"Seeds {s['seeds']} (each: its own held-out sessions and adaptation pools; per-seed reports in "
          "seed_*/). Ratio = MAE / constant-offset MAE, mean [min, max] over the splits; LOS harm: median, "
