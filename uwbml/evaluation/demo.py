@@ -17,6 +17,7 @@ separate simulated LOS run at 2, 5 and 10 m, and reports raw errors too.
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -76,14 +77,30 @@ def _run(name, scene, devices, seed, repeats, out, progress, **kw) -> pd.DataFra
     return read_dataset(out / "data" / name)
 
 
-def run_demo(out_dir: str | Path = "out/demo", *, quick: bool = False, seed: int = 0, progress: bool = True) -> dict:
-    """Run the demo and write the report; returns the report dictionary."""
+def run_demo(out_dir: str | Path = "out/demo", *, quick: bool = False, seed: int = 0, progress: bool = True,
+             workers: int | None = None) -> dict:
+    """Run the demo and write the report; returns the report dictionary.
+
+    ``workers`` (default: 2 where the machine has 2 or more CPUs, else 1): with 2, the Hanyang
+    closed loop, the P4 and the cross-platform sections, which share nothing with the rest, run on
+    two worker processes while this one simulates the P2 / P3 campaigns.  Every section has its own
+    seeds, so the report is the same either way; ``section_runtime_s`` says what each took.
+    """
     from ..extras import require
 
     require("matplotlib", "uwbml demo (its report is figures)")  # before minutes of simulation
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     t0 = time.time()
+    workers = (2 if (os.cpu_count() or 1) >= 2 else 1) if workers is None else int(workers)
+    bars = progress and workers < 2  # several processes' bars would interleave
+    side = _Sections({  # the longest first, so that two workers end close together
+        "closed_loop": (closed_loop_section, (out / "closed_loop_hanyang",), {}),
+        "p4": (p4_section, (), {"quick": quick, "seed": seed, "progress": bars}),
+        "cross_platform": (cross_platform_section, (out / "cross_platform",), {"progress": bars}),
+    }, workers=workers)
+    sections: dict[str, float] = {}
+    t_sec = time.time()
     n_pos, repeats = (3, 6) if quick else (40, 6)
     distances = np.arange(1.0, 11.0)
     frames = {}
@@ -105,17 +122,52 @@ def run_demo(out_dir: str | Path = "out/demo", *, quick: bool = False, seed: int
     from .plots import demo_figures
 
     report["figures"] = demo_figures(frames, cals, mixed, out / "figures")
-    report["p4"] = p4_section(quick=quick, seed=seed, progress=progress)
+    sections["p2_p3_campaigns"] = round(time.time() - t_sec, 1)
+    done = side.results()
+    sections.update({k: t for k, (_, t) in done.items()})
+    report["p4"], closed, xp = done["p4"][0], done["closed_loop"][0], done["cross_platform"][0]
     from .p4 import p4_figures
 
     report["figures"] += [Path(f).name for f in p4_figures("p4_synthetic_3db", report["p4"], out)]
-    report["closed_loop"] = closed_loop_section(out / "closed_loop_hanyang")
-    report["cross_platform"] = cross_platform_section(out / "cross_platform", progress=progress)
+    report["closed_loop"] = closed
+    report["cross_platform"] = xp
+    report["section_runtime_s"] = {**sections, "workers": workers}
     report["runtime_s"] = round(time.time() - t0, 1)
     from .report import Report
 
     Report("demo", report, _markdown(report)).write(out)  # strict JSON: a NaN statistic is null
     return report
+
+
+def _timed(fn, *args, **kw):
+    t = time.time()
+    res = fn(*args, **kw)
+    return res, round(time.time() - t, 1)
+
+
+class _Sections:
+    """The demo's sections that share nothing with the P2 campaigns (the Hanyang closed loop, P4,
+    cross-platform): started at once on ``workers`` processes (2: they overlap each other and the
+    campaigns) or, with 1, run in this process when their results are asked for."""
+
+    def __init__(self, calls: dict, *, workers: int):
+        self._calls = calls
+        self._pool = self._futures = None
+        if workers >= 2:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            # spawn: a fresh interpreter (no forked threads or torch state of this process)
+            self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+            self._futures = {k: self._pool.submit(_timed, fn, *a, **kw) for k, (fn, a, kw) in calls.items()}
+
+    def results(self) -> dict[str, tuple[dict, float]]:
+        if self._pool is None:
+            return {k: _timed(fn, *a, **kw) for k, (fn, a, kw) in self._calls.items()}
+        try:
+            return {k: f.result() for k, f in self._futures.items()}
+        finally:
+            self._pool.shutdown()
 
 
 def p4_section(*, quick: bool, seed: int = 0, progress: bool = True) -> dict:
