@@ -21,8 +21,18 @@ What is measured:
   precomputed representation, which is what the issue's targets refer to
   (trees >= 50,000 feature vectors/s, CNN >= 10,000 windows/s); and
   ``onnxruntime_rows_per_s``, the same head exported to ONNX (one thread).
-* ``end_to_end``: :meth:`Predictor.correct` on data-contract rows with CIRs
-  (row checks + representation + both heads) for the rf model.
+* per model, ``end_to_end_rows_per_s``: :meth:`Predictor.correct` on the first chunk's
+  data-contract rows with CIRs (row checks + representation + the head + the correction
+  policy and output columns), and ``head_rows_per_s``: the head alone on the same rows'
+  representation, timed in the same run (best of ``--repeats``; ``*_cpu_rows_per_s``: the
+  same from process CPU time, which a shared machine disturbs less), and their ratio
+  ``end_to_end_over_head``.  ``end_to_end`` keeps the rf figure under its old key.
+* ``cir_read``: what reading the CIR arrays alone costs on this machine, in rows/s of the
+  same rows: stacking the stored per-row buffers (``np.concatenate``, what ``correct``
+  does once), one pass over the stacked float32 ``cir_re`` + ``cir_im``
+  (``read_rows_per_s``, the memory read rate of the CIR data, ``bytes_per_row``), and
+  ``np.abs`` of the complex samples in float64 (the first step of every CIR feature):
+  the bound on any end-to-end rate that reads the CIRs.
 
 Everything runs on one thread (``torch.set_num_threads(1)``, ``n_jobs=1``,
 ``threadpoolctl`` limit 1 for the OpenMP pool of HistGradientBoosting); the torch
@@ -87,12 +97,45 @@ def build_data(n: int, chunk: int, seed: int):
 
 
 def throughput(fn, X: np.ndarray, repeats: int) -> float:
-    best = np.inf
+    return timed(fn, X, repeats)[0]
+
+
+def timed(fn, X, repeats: int) -> tuple[float, float]:
+    """Rows/s of ``fn(X)``, best of ``repeats``: wall clock and process CPU time."""
+    best, best_cpu = np.inf, np.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn(X)
         best = min(best, time.perf_counter() - t0)
-    return len(X) / best
+        best_cpu = min(best_cpu, time.process_time() - c0)
+    return len(X) / best, len(X) / max(best_cpu, 1e-9)
+
+
+def cir_read(sample: pd.DataFrame, repeats: int) -> dict:
+    """Rows/s of reading the CIRs alone: stacking the row buffers, one pass, the complex magnitude."""
+    re_rows, im_rows = sample["cir_re"].to_numpy(), sample["cir_im"].to_numpy()
+
+    def stack(_):
+        return np.concatenate(re_rows), np.concatenate(im_rows)
+
+    re, im = (a.reshape(len(sample), -1) for a in stack(None))
+
+    def read(_):
+        return re.sum(axis=1), im.sum(axis=1)
+
+    def magnitude(_):
+        for lo in range(0, len(re), 256):  # in cache-sized chunks, as the features do
+            c = np.empty((len(re[lo : lo + 256]), re.shape[1]), dtype=np.complex128)
+            c.real, c.imag = re[lo : lo + 256], im[lo : lo + 256]
+            np.abs(c)
+
+    return {
+        "rows": int(len(sample)),
+        "bytes_per_row": int(re.shape[1] * (re.itemsize + im.itemsize)),
+        "stack_rows_per_s": round(timed(stack, re, repeats)[0]),
+        "read_rows_per_s": round(timed(read, re, repeats)[0]),
+        "complex_abs_rows_per_s": round(timed(magnitude, re, repeats)[0]),
+    }
 
 
 def onnx_runner(est, n_features: int):
@@ -198,17 +241,29 @@ def main(argv: list[str] | None = None) -> int:
         if target:
             entry["target_rows_per_s"] = target
             entry["meets_target"] = bool(rps >= target)
+        # end to end on data-contract rows against the head on the same rows, in the same run
+        Xs = rep.transform(sample)
+        head, head_cpu = timed(p.predict_matrix, Xs, args.repeats)
+        e2e, e2e_cpu = timed(p.correct, sample, args.repeats)
+        entry.update({
+            "end_to_end_rows": int(len(sample)),
+            "head_rows_per_s": round(head),
+            "end_to_end_rows_per_s": round(e2e),
+            "end_to_end_over_head": round(e2e / head, 4),
+            "head_cpu_rows_per_s": round(head_cpu),
+            "end_to_end_cpu_rows_per_s": round(e2e_cpu),
+        })
         out["models"][name] = entry
         log(f"{name}: {entry}")
     if "rf" in predictors:
-        p = predictors["rf"]
-        rps = throughput(p.correct, sample, 1)
         out["end_to_end"] = {
             "model": "rf",
             "representation": vec.name,
             "rows": int(len(sample)),
-            "correct_rows_per_s": round(rps),
+            "correct_rows_per_s": out["models"]["rf"]["end_to_end_rows_per_s"],
         }
+    out["cir_read"] = cir_read(sample, args.repeats)
+    out["load_average"] = [round(x, 2) for x in os.getloadavg()]
     out["total_s"] = round(time.perf_counter() - t0, 1)
     out["platform"] = {
         "python": platform.python_version(),

@@ -12,12 +12,12 @@ from uwbml.features import (
     CIR_STATISTICS_KEYS,
     P4_FEATURE_KEYS,
     P4_FEATURES,
+    cir_kernels,
     cir_statistics,
     feature_matrix,
     p4_features,
     significant_peaks,
 )
-from uwbml.features import cir as cir_module
 
 # delays are integer sample counts times the period: only float rounding separates them
 DELAY_ATOL_NS = 1e-9
@@ -165,7 +165,7 @@ def test_batch_rows_are_independent_and_chunking_is_invisible(monkeypatch):
     cir = rng.normal(size=(37, 64)) + 1j * rng.normal(size=(37, 64))
     toa = rng.uniform(5, 30, size=37)
     full = p4_features(cir, 1.0, toa)
-    monkeypatch.setattr(cir_module, "_CHUNK_ROWS", 8)
+    monkeypatch.setattr(cir_kernels, "CHUNK_ROWS", 8)
     chunked = p4_features(cir, 1.0, toa)
     single = p4_features(cir[5:6], 1.0, toa[5:6])
     for k in P4_FEATURE_KEYS:

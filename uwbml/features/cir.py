@@ -31,7 +31,8 @@ Conventions (shared by every function here)
 * Quantities that are undefined for a row (zero energy, no significant peak)
   are NaN for that row; nothing is raised for them.
 
-Large batches are processed in row chunks so memory stays bounded.
+Batches are processed in chunks of rows that fit the CPU cache, ordered by TOA so the
+post-TOA window of a chunk is computed on its own columns only (see :class:`uwbml.features.cir_kernels.Window`).
 """
 
 from __future__ import annotations
@@ -39,9 +40,9 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
-from scipy.ndimage import maximum_filter1d
 
 from ..errors import DataValidationError, InvalidValueError
+from . import cir_kernels as _k
 
 __all__ = [
     "CirKind",
@@ -75,10 +76,6 @@ P4_FEATURE_KEYS: tuple[str, ...] = P4_FEATURES + (
     "first_path_power_ratio",
     "n_peaks",
 )
-
-# rows per chunk: bounds the (chunk, taps) temporaries to a few tens of MB for 1632 taps
-_CHUNK_ROWS = 2048
-
 
 # ---------------------------------------------------------------------------
 # validation
@@ -149,80 +146,6 @@ def _magnitude_power(arr: np.ndarray, kind: str) -> tuple[np.ndarray, np.ndarray
     return amp, power
 
 
-def _row_chunks(n: int):
-    for lo in range(0, max(n, 1), _CHUNK_ROWS):
-        yield slice(lo, min(lo + _CHUNK_ROWS, n))
-
-
-# ---------------------------------------------------------------------------
-# peak search (P3 sec. 5.3)
-# ---------------------------------------------------------------------------
-def _local_maxima(a: np.ndarray) -> np.ndarray:
-    """Boolean mask of local maxima per row, with find_peaks' plateau rule.
-
-    A peak is a run of equal samples whose left and right neighbours are both
-    lower; its index is the run's middle (rounded down).  The first and last
-    samples are never peaks (as in scipy.signal.find_peaks).
-    """
-    n, taps = a.shape
-    step = np.sign(np.diff(a, axis=1))  # step[:, j] = sign(a[j+1] - a[j])
-    pos = np.arange(taps - 1)
-    last_nonzero = np.where(step != 0, pos, -1)
-    np.maximum.accumulate(last_nonzero, axis=1, out=last_nonzero)
-    # for a falling step at m, the previous non-zero step j < m must be rising
-    prev = np.full_like(last_nonzero, -1)
-    prev[:, 1:] = last_nonzero[:, :-1]
-    prev_step = np.take_along_axis(step, np.clip(prev, 0, None), axis=1)
-    ends = (step < 0) & (prev >= 0) & (prev_step > 0)
-    rows, m = np.nonzero(ends)
-    mid = (prev[rows, m] + 1 + m) // 2  # plateau spans prev+1 .. m
-    mask = np.zeros((n, taps), dtype=bool)
-    mask[rows, mid] = True
-    return mask
-
-
-def _enforce_separation(a: np.ndarray, candidates: np.ndarray, distance: int) -> np.ndarray:
-    """Keep candidates at least ``distance`` samples apart, higher first.
-
-    This is the greedy rule of ``scipy.signal.find_peaks(distance=...)``
-    (process peaks by decreasing amplitude, drop every lower peak closer than
-    ``distance``), computed for all rows at once in rounds: a candidate whose
-    priority is the maximum among the still-undecided candidates within
-    ``+-(distance - 1)`` samples (``maximum_filter1d``) is kept, and its
-    neighbours within that window are dropped; repeat until none is undecided.
-    With unique priorities this gives exactly the sequential greedy result
-    (the "parallel greedy" maximal independent set equals the sequential one).
-    A single max-filter round would differ: it also drops a peak whose only
-    higher neighbour is itself dropped by a still higher one.  The number of
-    rounds is the length of the longest chain of ever-lower peaks closer than
-    ``distance`` -- a handful in real CIRs.
-
-    Priorities are amplitude ranks, ties broken towards the later sample;
-    scipy leaves the order of exactly equal peaks unspecified.
-    """
-    if distance <= 1 or not candidates.any():
-        return candidates
-    rank = np.argsort(np.argsort(a, axis=1, kind="stable"), axis=1, kind="stable")
-    size = 2 * distance - 1
-    undecided = candidates.copy()
-    keep = np.zeros_like(candidates)
-    while undecided.any():
-        priority = np.where(undecided, rank, -1)
-        local_max = maximum_filter1d(priority, size, axis=1, mode="constant", cval=-1)
-        winners = undecided & (priority == local_max)
-        keep |= winners
-        near = maximum_filter1d(winners.view(np.uint8), size, axis=1, mode="constant", cval=0)
-        undecided &= near == 0
-    return keep
-
-
-def _significant_peaks(amp: np.ndarray, rel_height: float, distance: int) -> np.ndarray:
-    mask = _local_maxima(amp)
-    # P3: a peak is significant if it *exceeds* rel_height of the CIR's maximum
-    mask &= amp > rel_height * amp.max(axis=1, keepdims=True)
-    return _enforce_separation(amp, mask, distance)
-
-
 def significant_peaks(
     cir: np.ndarray,
     period_ns: float,
@@ -259,7 +182,7 @@ def significant_peaks(
         True at the sample index of each significant peak.  Equal to
         ``find_peaks(|cir|[i], height=<just above the threshold>,
         distance=ceil(min_separation_ns / period_ns))`` row by row (see
-        :func:`_enforce_separation` for the only difference: ties between
+        :func:`uwbml.features.cir_kernels.enforce_separation` for the only difference: ties between
         exactly equal peak heights).
 
     Examples
@@ -272,51 +195,26 @@ def significant_peaks(
     """
     arr = _check_cir(cir, kind)
     period = _check_period(period_ns)
+    _check_rel_height(rel_height)
+    distance = _separation_samples(min_separation_ns, period)
+    out = np.zeros(arr.shape, dtype=bool)
+    for lo in range(0, len(arr), _k.CHUNK_ROWS):
+        amp, _ = _magnitude_power(arr[lo : lo + _k.CHUNK_ROWS], kind)
+        rows, cols = _k.peak_positions(amp, rel_height, distance)
+        out[lo + rows, cols] = True
+    return out
+
+
+def _check_rel_height(rel_height) -> None:
     if not 0 <= rel_height < 1:
         raise InvalidValueError(
             f"rel_height must be in [0, 1) (fraction of the maximum); got {rel_height!r}"
         )
-    distance = _separation_samples(min_separation_ns, period)
-    out = np.zeros(arr.shape, dtype=bool)
-    for sl in _row_chunks(len(arr)):
-        amp, _ = _magnitude_power(arr[sl], kind)
-        out[sl] = _significant_peaks(amp, rel_height, distance)
-    return out
 
 
-def _peak_summary(peaks: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
-    n_peaks = peaks.sum(axis=1)
-    taps = peaks.shape[1]
-    first = np.argmax(peaks, axis=1)
-    last = taps - 1 - np.argmax(peaks[:, ::-1], axis=1)
-    first_last = np.where(n_peaks > 0, (last - first) * period, np.nan)
-    return n_peaks.astype(np.int64), first_last
-
-
-# ---------------------------------------------------------------------------
-# power-delay-profile moments from the TOA to the end of the buffer
-# ---------------------------------------------------------------------------
-def _window(toa: np.ndarray, taps: int) -> tuple[np.ndarray, np.ndarray]:
-    start = np.floor(toa).astype(np.int64)
-    in_window = np.arange(taps)[None, :] >= start[:, None]
-    return start, in_window
-
-
-def _delay_moments(power, toa, in_window, period):
-    """Energy, MED and RMS delay spread of the windowed power delay profile."""
-    taps = power.shape[1]
-    pw = np.where(in_window, power, 0.0)
-    tau_ns = (np.arange(taps)[None, :] - toa[:, None]) * period
-    energy = pw.sum(axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        # MED = sum(p tau) / sum(p); RMS = sqrt(sum(p (tau - MED)^2) / sum(p))
-        # (first and second central moments of the PDP; P3 sec. 5.3, after [17])
-        med = (pw * tau_ns).sum(axis=1) / energy
-        rms = np.sqrt((pw * (tau_ns - med[:, None]) ** 2).sum(axis=1) / energy)
-    med = np.where(energy > 0, med, np.nan)
-    rms = np.where(energy > 0, rms, np.nan)
-    return energy, med, rms
-
+def _array_magnitude(arr: np.ndarray, kind: str):
+    """``magnitude`` of :func:`uwbml.features.cir_kernels.batch_features` for an (n, taps) array of CIRs."""
+    return lambda idx, sc: _magnitude_power(arr[idx], kind)  # noqa: ARG005 - no scratch needed
 
 def cir_statistics(
     cir: np.ndarray,
@@ -371,27 +269,11 @@ def cir_statistics(
     period = _check_period(period_ns)
     n, taps = arr.shape
     toa = _check_toa(toa_index, n, taps)
-    if not 0 <= rel_height < 1:
-        raise InvalidValueError(
-            f"rel_height must be in [0, 1) (fraction of the maximum); got {rel_height!r}"
-        )
+    _check_rel_height(rel_height)
     distance = _separation_samples(min_separation_ns, period)
-    out = {
-        "n_peaks": np.zeros(n, dtype=np.int64),
-        "first_last_ns": np.empty(n),
-        "energy": np.empty(n),
-        "med_ns": np.empty(n),
-        "rms_ns": np.empty(n),
-    }
-    for sl in _row_chunks(n):
-        amp, power = _magnitude_power(arr[sl], kind)
-        peaks = _significant_peaks(amp, rel_height, distance)
-        out["n_peaks"][sl], out["first_last_ns"][sl] = _peak_summary(peaks, period)
-        _, in_window = _window(toa[sl], taps)
-        out["energy"][sl], out["med_ns"][sl], out["rms_ns"][sl] = _delay_moments(
-            power, toa[sl], in_window, period
-        )
-    return out
+    f = _k.batch_features(_array_magnitude(arr, kind), toa, period, {"peaks", "moments"}, rel_height=rel_height,
+               distance=distance)
+    return {k: f[k] for k in CIR_STATISTICS_KEYS}
 
 
 def p4_features(
@@ -456,63 +338,28 @@ def p4_features(
     period = _check_period(period_ns)
     n, taps = arr.shape
     toa = _check_toa(toa_index, n, taps)
+    kw = _p4_params(first_path_samples, rise_fraction, rel_height, min_separation_ns, period)
+    f = _k.batch_features(_array_magnitude(arr, kind), toa, period, P4_GROUPS, **kw)
+    return {k: f[_P4_SOURCE.get(k, k)] for k in P4_FEATURE_KEYS}
+
+
+#: the :func:`uwbml.features.cir_kernels.chunk_features` groups behind :func:`p4_features`
+P4_GROUPS = ("peaks", "moments", "max", "kurtosis", "rise", "first_path")
+#: p4_features key -> chunk_features key where they differ
+_P4_SOURCE = {"mean_excess_delay_ns": "med_ns", "rms_delay_spread_ns": "rms_ns"}
+
+
+def _p4_params(first_path_samples, rise_fraction, rel_height, min_separation_ns, period) -> dict:
+    """Validated keyword arguments of :func:`uwbml.features.cir_kernels.chunk_features` for the P4 features."""
     if int(first_path_samples) != first_path_samples or first_path_samples < 1:
         raise InvalidValueError(
             f"first_path_samples must be a positive integer; got {first_path_samples!r}"
         )
     if not 0 < rise_fraction <= 1:
         raise InvalidValueError(f"rise_fraction must be in (0, 1]; got {rise_fraction!r}")
-    if not 0 <= rel_height < 1:
-        raise InvalidValueError(
-            f"rel_height must be in [0, 1) (fraction of the maximum); got {rel_height!r}"
-        )
-    distance = _separation_samples(min_separation_ns, period)
-    out = {k: np.empty(n) for k in P4_FEATURE_KEYS}
-    out["n_peaks"] = np.zeros(n, dtype=np.int64)
-    k_idx = np.arange(taps)[None, :]
-    for sl in _row_chunks(n):
-        amp, power = _magnitude_power(arr[sl], kind)
-        t = toa[sl]
-        rows = np.arange(len(t))
-        start, in_window = _window(t, taps)
-        energy, med, rms = _delay_moments(power, t, in_window, period)
-        out["energy"][sl] = energy
-        out["mean_excess_delay_ns"][sl] = med
-        out["rms_delay_spread_ns"][sl] = rms
-
-        out["max_amplitude"][sl] = amp.max(axis=1)
-        out["toa_to_max_ns"][sl] = (np.argmax(amp, axis=1) - t) * period
-
-        # Pearson kurtosis of the post-TOA magnitude samples
-        count = (taps - start).astype(float)
-        mean = np.where(in_window, amp, 0.0).sum(axis=1) / count
-        dev = np.where(in_window, amp - mean[:, None], 0.0)
-        m2 = (dev**2).sum(axis=1) / count
-        m4 = (dev**4).sum(axis=1) / count
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out["kurtosis"][sl] = np.where(m2 > 0, m4 / m2**2, np.nan)
-
-        # rise: first window sample at or above rise_fraction * window max
-        win_amp = np.where(in_window, amp, -np.inf)
-        level = rise_fraction * win_amp.max(axis=1)
-        above = in_window & (amp >= level[:, None])
-        k = np.argmax(above, axis=1)
-        a_k = amp[rows, k]
-        a_prev = amp[rows, np.maximum(k - 1, 0)]
-        interp = (k > 0) & (a_prev < level) & (a_k > a_prev)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            crossing = np.where(interp, k - 1 + (level - a_prev) / (a_k - a_prev), k)
-        rise = np.maximum(crossing - t, 0.0) * period
-        out["rise_time_ns"][sl] = np.where(level > 0, rise, np.nan)
-
-        first = in_window & (k_idx < start[:, None] + int(first_path_samples))
-        fp_power = np.where(first, power, 0.0).sum(axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out["first_path_power_ratio"][sl] = np.where(energy > 0, fp_power / energy, np.nan)
-
-        peaks = _significant_peaks(amp, rel_height, distance)
-        out["n_peaks"][sl] = peaks.sum(axis=1)
-    return out
+    _check_rel_height(rel_height)
+    return {"first_path_samples": int(first_path_samples), "rise_fraction": rise_fraction,
+            "rel_height": rel_height, "distance": _separation_samples(min_separation_ns, period)}
 
 
 def feature_matrix(

@@ -14,7 +14,6 @@ device-agnostic power profile (the signal processing under :mod:`uwbml.features.
 
 from __future__ import annotations
 
-import warnings
 from typing import Any
 
 import numpy as np
@@ -23,6 +22,8 @@ from scipy.ndimage import gaussian_filter1d
 
 from ..devices import get_device, list_devices
 from ..errors import DataValidationError, InvalidValueError, UnknownDeviceError
+from . import cir_kernels as _k
+from .cir_kernels import Scratch
 
 __all__ = [
     "agnostic_power",
@@ -38,6 +39,9 @@ __all__ = [
     "power_db",
     "reference_pulse_sigma_ns",
     "row_label",
+    "cir_block",
+    "CirBlocks",
+    "CirRows",
     "stack_cir",
     "toa_window",
     "REQUIRED_CIR_COLUMNS",
@@ -93,26 +97,153 @@ def _profiles(frame: pd.DataFrame) -> dict[str, Any]:
 
 
 def device_groups(frame: pd.DataFrame):
-    """Positions of rows sharing device, tap count and period (a few groups, never rows)."""
+    """Positions of rows sharing device, tap count and period (a few groups, never rows).
+
+    Yields ``(profile, period_ns, pos)`` in the order of each group's first row."""
     check_cir_frame(frame)
     profiles = _profiles(frame)
-    keys = pd.DataFrame({
-        "d": frame["device"].astype(str).to_numpy(),
-        "t": frame["cir_re"].map(len).to_numpy(),
-        "p": np.round(frame["cir_period_ns"].to_numpy(dtype=float), 9),
-    })
-    for (dev, _, period), pos in keys.groupby(["d", "t", "p"], sort=False).indices.items():
-        yield profiles[dev], float(period), np.asarray(pos)
+    dev_code, devs = pd.factorize(frame["device"].astype(str).to_numpy())
+    values = frame["cir_re"].to_numpy()
+    taps = np.fromiter(map(len, values), dtype=np.int64, count=len(values))
+    per_code, periods = pd.factorize(np.round(frame["cir_period_ns"].to_numpy(dtype=float), 9))
+    if not len(values):
+        return
+    _, first, inverse = np.unique(np.stack([dev_code, taps, per_code], axis=1), axis=0, return_index=True,
+                                  return_inverse=True)
+    inverse = inverse.reshape(-1)
+    groups = np.split(np.argsort(inverse, kind="stable"), np.cumsum(np.bincount(inverse))[:-1])
+    for g in np.argsort(first):
+        pos = groups[g]
+        yield profiles[devs[dev_code[pos[0]]]], float(periods[per_code[pos[0]]]), pos
+
+
+class CirBlocks:
+    """The CIR buffers of a frame, copied out of their row arrays once: one (rows, taps) block
+    per column and buffer length.
+
+    :func:`uwbml.models.predictor.cir_row_status` checks the rows on these blocks and the
+    representations read their CIRs from them (``cir_blocks=`` of :func:`cir_block` and the
+    functions above it), so :meth:`Predictor.correct <uwbml.models.Predictor.correct>` copies
+    each buffer once.  :meth:`subset` re-indexes them for ``frame.iloc[idx]``.
+    """
+
+    def __init__(self, frame: pd.DataFrame, columns: tuple[str, ...] = ("cir_re", "cir_im")):
+        self._cols: dict[str, tuple] = {}
+        n = len(frame)
+        for c in columns:
+            if c not in frame.columns:
+                continue
+            values = frame[c].to_numpy(dtype=object)
+            present = ~frame[c].isna().to_numpy()
+            lengths = np.zeros(n, dtype=np.int64)
+            lengths[present] = np.fromiter(map(len, values[present]), dtype=np.int64, count=int(present.sum()))
+            block_of = np.full(n, -1, dtype=np.int64)
+            row_in = np.zeros(n, dtype=np.int64)
+            blocks = []
+            for length in np.unique(lengths[present & (lengths > 0)]):  # a few buffer lengths, not rows
+                rows = np.flatnonzero(present & (lengths == length))
+                block = np.concatenate(values[rows]).reshape(len(rows), int(length))
+                if block.dtype.kind not in "fiu":
+                    block = block.astype(np.float64)
+                block_of[rows] = len(blocks)
+                row_in[rows] = np.arange(len(rows))
+                blocks.append(block)
+            self._cols[c] = (present, lengths, block_of, row_in, blocks, [None] * len(blocks))
+
+    def subset(self, idx: np.ndarray) -> CirBlocks:
+        """The blocks of ``frame.iloc[idx]`` (no copy of the buffers)."""
+        out = object.__new__(CirBlocks)
+        out._cols = {c: (p[idx], ln[idx], b[idx], r[idx], blocks, sums)
+                     for c, (p, ln, b, r, blocks, sums) in self._cols.items()}
+        return out
+
+    def has(self, column: str) -> bool:
+        return column in self._cols
+
+    def lengths(self, column: str) -> np.ndarray:
+        """Buffer length of every row (0 where the value is null)."""
+        return self._cols[column][1]
+
+    def take(self, column: str, rows: np.ndarray) -> np.ndarray | None:
+        """The buffers of ``rows`` as one array (None unless they share one length)."""
+        _, _, block_of, row_in, blocks, _ = self._cols[column]
+        b = block_of[rows]
+        if not len(rows) or b[0] < 0 or (b != b[0]).any():
+            return None
+        block, r = blocks[b[0]], row_in[rows]
+        if len(r) == len(block) and (r == np.arange(len(r))).all():
+            return block
+        return block[r]
+
+    def row_sums(self, column: str, rows: np.ndarray) -> np.ndarray:
+        """Per row a sum of the buffer that is finite iff its float64 sum is (NaN: no buffer)."""
+        _, _, block_of, row_in, blocks, sums = self._cols[column]
+        out = np.full(len(rows), np.nan)
+        b = block_of[rows]
+        for k in np.unique(b[b >= 0]):
+            if sums[k] is None:
+                block = blocks[k]
+                # the block's own sum (float32 for stored CIRs) is finite iff every sample is,
+                # unless it overflows: only those rows need the float64 sum
+                s = block.sum(axis=1)
+                recheck = ~np.isfinite(s)
+                s = s.astype(np.float64)
+                if recheck.any():
+                    s[recheck] = block[recheck].sum(axis=1, dtype=np.float64)
+                sums[k] = s
+            sel = b == k
+            out[sel] = sums[k][row_in[rows[sel]]]
+        return out
+
+    def row_mins(self, column: str, rows: np.ndarray) -> np.ndarray:
+        """Per-row minimum of the buffer (NaN: no buffer)."""
+        _, _, block_of, row_in, blocks, _ = self._cols[column]
+        out = np.full(len(rows), np.nan)
+        b = block_of[rows]
+        for k in np.unique(b[b >= 0]):
+            sel = b == k
+            out[sel] = blocks[k][row_in[rows[sel]]].min(axis=1)
+        return out
+
+
+def cir_block(frame: pd.DataFrame, column: str, pos: np.ndarray, cir_blocks: CirBlocks | None = None) -> np.ndarray:
+    """The buffers of ``frame[column].iloc[pos]`` (one length) as one (len(pos), taps) array, dtype kept.
+
+    One ``np.concatenate`` over the row arrays (float32 as stored) instead of a conversion
+    per row, or the rows of ``cir_blocks`` (the same values); the values are those of
+    :func:`stack_cir` before its cast to float64.
+
+    Raises
+    ------
+    DataValidationError
+        NaN or inf samples (names the column and the first bad row).
+    """
+    arr = None if cir_blocks is None or not cir_blocks.has(column) else cir_blocks.take(column, pos)
+    if arr is not None:
+        finite = np.isfinite(cir_blocks.row_sums(column, pos))
+        if not finite.all():
+            i = int(pos[np.flatnonzero(~finite)[0]])
+            raise DataValidationError(f"column {column} has NaN or inf samples in {row_label(frame, i)}")
+        return arr
+    values = frame[column].to_numpy()[pos]
+    lengths = np.fromiter(map(len, values), dtype=np.int64, count=len(values))
+    if len(values) == 0 or (lengths != lengths[0]).any():
+        arr = np.stack([np.asarray(v, dtype=np.float64) for v in values])  # numpy's own error
+    else:
+        arr = np.concatenate(values).reshape(len(values), int(lengths[0]))
+        if arr.dtype.kind not in "fiu":
+            arr = arr.astype(np.float64)
+    if arr.dtype.kind == "f" and not np.isfinite(arr.sum(axis=1)).all():  # NaN/inf (or an overflow) somewhere
+        finite = np.isfinite(arr).all(axis=1)
+        if not finite.all():
+            i = int(pos[np.flatnonzero(~finite)[0]])
+            raise DataValidationError(f"column {column} has NaN or inf samples in {row_label(frame, i)}")
+    return arr
 
 
 def stack_cir(frame: pd.DataFrame, column: str, pos: np.ndarray) -> np.ndarray:
-    values = frame[column].to_numpy()[pos]
-    arr = np.stack([np.asarray(v, dtype=np.float64) for v in values])
-    finite = np.isfinite(arr).all(axis=1)
-    if not finite.all():
-        i = int(pos[np.flatnonzero(~finite)[0]])
-        raise DataValidationError(f"column {column} has NaN or inf samples in {row_label(frame, i)}")
-    return arr
+    """:func:`cir_block` as float64."""
+    return cir_block(frame, column, pos).astype(np.float64, copy=False)
 
 
 def magnitude_only_rows(frame: pd.DataFrame, pos: np.ndarray) -> np.ndarray:
@@ -120,6 +251,89 @@ def magnitude_only_rows(frame: pd.DataFrame, pos: np.ndarray) -> np.ndarray:
     if "cir_im" not in frame.columns:
         return np.ones(len(pos), dtype=bool)
     return frame["cir_im"].iloc[pos].isna().to_numpy()
+
+
+class CirRows:
+    """The validated CIR buffers of one device group (one tap count), as stored (float32).
+
+    ``re`` and ``im`` (zeros on magnitude-only rows; None for a real-valued chip) of shape
+    (len(pos), taps); :meth:`amplitude` gives :func:`cir_amplitude` of any subset of them,
+    so a long batch can be processed in chunks that fit the CPU cache.
+
+    Raises
+    ------
+    DataValidationError
+        NaN/inf samples, or a complex chip's row without ``cir_im`` whose ``cir_re`` is not a
+        magnitude (negative samples); the message names the column and the first bad row.
+    """
+
+    def __init__(self, frame: pd.DataFrame, pos: np.ndarray, device, cir_blocks: CirBlocks | None = None):
+        self.kind = device.cir_kind
+        self.re = cir_block(frame, "cir_re", pos, cir_blocks)
+        self.im = None
+        self.mag = np.zeros(len(pos), dtype=bool)
+        if self.kind != "complex_baseband":
+            return
+        mag = self.mag = magnitude_only_rows(frame, pos)
+        if mag.any():  # magnitude-only CIRs (e.g. eWINE): cir_re already is |h| (the contract: >= 0)
+            neg = mag & (self.re.min(axis=1) < 0)
+            if neg.any():
+                i = int(pos[np.flatnonzero(neg)[0]])
+                raise DataValidationError(
+                    f"column cir_im is null in {row_label(frame, i)} and cir_re has negative samples, but device "
+                    f"{device.id!r} reports complex CIRs: store the imaginary part in cir_im, or |h| in cir_re "
+                    "(a magnitude-only CIR)")
+        if mag.all():
+            self.im = np.zeros_like(self.re)
+        elif mag.any():
+            im = cir_block(frame, "cir_im", pos[~mag], cir_blocks)
+            self.im = np.zeros(self.re.shape, dtype=np.result_type(self.re, im))
+            self.im[~mag] = im
+        else:
+            self.im = cir_block(frame, "cir_im", pos, cir_blocks)
+
+    @property
+    def taps(self) -> int:
+        return self.re.shape[1]
+
+    def amplitude_at(self, rows: np.ndarray | slice, *taps: np.ndarray) -> list[np.ndarray]:
+        """``np.take_along_axis(self.amplitude(rows), t, axis=1)`` for each ``t`` of ``taps``, computing
+        only those samples (a sample's amplitude depends on that sample alone, except for the
+        Hilbert envelope, computed once)."""
+        if self.kind == "rf_real":
+            amp = self.amplitude(rows)
+            return [np.take_along_axis(amp, t, axis=1) for t in taps]
+        re_rows = self.re[rows]
+        im_rows = self.im[rows] if self.kind == "complex_baseband" else None
+        mag = self.mag[rows]
+        out = []
+        for t in taps:
+            re = np.take_along_axis(re_rows, t, axis=1).astype(np.float64)
+            if im_rows is None:
+                out.append(np.abs(re))
+            elif mag.all():
+                out.append(re)
+            else:
+                im = np.take_along_axis(im_rows, t, axis=1).astype(np.float64)
+                out.append(np.where(mag[:, None], re, np.sqrt(re * re + im * im)))
+        return out
+
+    def amplitude(self, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """:func:`cir_amplitude` of ``rows`` (positions into this group), float64."""
+        re = self.re[rows].astype(np.float64)
+        if self.kind == "complex_baseband":
+            mag = self.mag[rows]
+            if mag.all():
+                return re
+            im = self.im[rows].astype(np.float64)
+            return np.where(mag[:, None], re, np.sqrt(re * re + im * im))
+        if self.kind == "rf_real":
+            # analytic signal of the real RF scan: |x + j H{x}| is the pulse envelope, the
+            # counterpart of |h| of a complex-baseband receiver
+            from scipy.signal import hilbert  # lazy: scipy.signal is slow to import
+
+            return np.abs(hilbert(re, axis=1))
+        return np.abs(re)  # energy detector: the reported envelope sqrt(energy)
 
 
 def cir_amplitude(frame: pd.DataFrame, pos: np.ndarray, device) -> np.ndarray:
@@ -141,30 +355,7 @@ def cir_amplitude(frame: pd.DataFrame, pos: np.ndarray, device) -> np.ndarray:
         (rf_real), or the reported non-negative envelope (energy; see the module
         docstring), in the chip's native units.
     """
-    re = stack_cir(frame, "cir_re", pos)
-    kind = device.cir_kind
-    if kind == "complex_baseband":
-        mag = magnitude_only_rows(frame, pos)
-        if mag.any():  # magnitude-only CIRs (e.g. eWINE): cir_re already is |h| (the contract: >= 0)
-            neg = mag & (re.min(axis=1) < 0)
-            if neg.any():
-                i = int(pos[np.flatnonzero(neg)[0]])
-                raise DataValidationError(
-                    f"column cir_im is null in {row_label(frame, i)} and cir_re has negative samples, but device "
-                    f"{device.id!r} reports complex CIRs: store the imaginary part in cir_im, or |h| in cir_re "
-                    "(a magnitude-only CIR)")
-        if mag.all():
-            return re
-        im = np.zeros_like(re)
-        im[~mag] = stack_cir(frame, "cir_im", pos[~mag])
-        return np.where(mag[:, None], re, np.sqrt(re * re + im * im))
-    if kind == "rf_real":
-        # analytic signal of the real RF scan: |x + j H{x}| is the pulse envelope, the
-        # counterpart of |h| of a complex-baseband receiver
-        from scipy.signal import hilbert  # lazy: scipy.signal is slow to import
-
-        return np.abs(hilbert(re, axis=1))
-    return np.abs(re)  # energy detector: the reported envelope sqrt(energy)
+    return CirRows(frame, pos, device).amplitude()
 
 
 def check_fp_index(frame: pd.DataFrame, pos: np.ndarray, taps: int) -> np.ndarray:
@@ -178,18 +369,27 @@ def check_fp_index(frame: pd.DataFrame, pos: np.ndarray, taps: int) -> np.ndarra
     return fp
 
 
-def _resample(values: np.ndarray, fp: np.ndarray, native_period_ns: float, before: int, after: int,
-              period_ns: float) -> np.ndarray:
-    """Linear interpolation of ``values`` (n, taps) onto ``fp + (j - before) * period_ns``; outside -> 0."""
-    n, taps = values.shape
+def _grid(fp: np.ndarray, taps: int, native_period_ns: float, before: int, after: int, period_ns: float):
+    """Where ``fp + (j - before) * period_ns`` falls in the buffer: inside mask, left tap, weight."""
     offsets = (np.arange(before + after) - before) * (period_ns / native_period_ns)
     x = fp[:, None] + offsets[None, :]
     inside = (x >= 0) & (x <= taps - 1)
     i0 = np.clip(np.floor(x).astype(np.int64), 0, taps - 2)
     w = np.clip(x - i0, 0.0, 1.0)
+    return inside, i0, w
+
+
+def _interpolate(a0: np.ndarray, a1: np.ndarray, inside: np.ndarray, w: np.ndarray) -> np.ndarray:
+    return np.where(inside, a0 * (1.0 - w) + a1 * w, 0.0)
+
+
+def _resample(values: np.ndarray, fp: np.ndarray, native_period_ns: float, before: int, after: int,
+              period_ns: float) -> np.ndarray:
+    """Linear interpolation of ``values`` (n, taps) onto ``fp + (j - before) * period_ns``; outside -> 0."""
+    inside, i0, w = _grid(fp, values.shape[1], native_period_ns, before, after, period_ns)
     a0 = np.take_along_axis(values, i0, axis=1)
     a1 = np.take_along_axis(values, i0 + 1, axis=1)
-    return np.where(inside, a0 * (1.0 - w) + a1 * w, 0.0)
+    return _interpolate(a0, a1, inside, w)
 
 
 def check_window(before: int, after: int, period_ns: float) -> tuple[int, int, float]:
@@ -200,7 +400,8 @@ def check_window(before: int, after: int, period_ns: float) -> tuple[int, int, f
     return int(before), int(after), float(period_ns)
 
 
-def toa_window(frame: pd.DataFrame, before: int = 30, after: int = 10, period_ns: float = 1.0) -> np.ndarray:
+def toa_window(frame: pd.DataFrame, before: int = 30, after: int = 10, period_ns: float = 1.0, *,
+               cir_blocks: CirBlocks | None = None) -> np.ndarray:
     """TOA-aligned CIR amplitude window (P3: 30 samples before, 10 after the TOA at 1 ns).
 
     Parameters
@@ -212,6 +413,8 @@ def toa_window(frame: pd.DataFrame, before: int = 30, after: int = 10, period_ns
         Grid samples before and from the TOA on.
     period_ns : float
         Grid spacing, ns.
+    cir_blocks : CirBlocks, optional
+        The frame's buffers, already stacked (:class:`CirBlocks`).
 
     Returns
     -------
@@ -229,9 +432,13 @@ def toa_window(frame: pd.DataFrame, before: int = 30, after: int = 10, period_ns
     before, after, period_ns = check_window(before, after, period_ns)
     out = np.zeros((len(frame), before + after), dtype=np.float32)
     for dev, native, pos in device_groups(frame):
-        amp = cir_amplitude(frame, pos, dev)
-        fp = check_fp_index(frame, pos, amp.shape[1])
-        out[pos] = _resample(amp, fp, native, before, after, period_ns)
+        rows = CirRows(frame, pos, dev, cir_blocks)
+        fp = check_fp_index(frame, pos, rows.taps)
+        for lo in range(0, len(pos), _k.CHUNK_ROWS):  # rows are independent: chunks that fit the cache
+            sl = slice(lo, lo + _k.CHUNK_ROWS)
+            inside, i0, w = _grid(fp[sl], rows.taps, native, before, after, period_ns)
+            a0, a1 = rows.amplitude_at(sl, i0, i0 + 1)
+            out[pos[sl]] = _interpolate(a0, a1, inside, w)
     return out
 
 
@@ -257,6 +464,46 @@ def equalisation_sigma_ns(device_sigma_ns: float, reference_sigma_ns: float) -> 
     0.565685
     """
     return float(np.sqrt(max(reference_sigma_ns**2 - device_sigma_ns**2, 0.0) / 2.0))
+
+
+def _masked_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(np.where(mask, values, nan), axis=1)`` (NaN for an empty row), without
+    nanmedian's Python call per row.
+
+    The masked-out samples of a row become ``m_lo`` times -inf and the rest +inf, with
+    ``m_lo`` chosen so that the row's middle order statistics land at the same column
+    ``K = (w - 1) // 2`` for every row; one ``np.partition`` at ``K`` then gives the lower
+    middle value and the minimum right of ``K`` the upper one.  The median is their mean
+    ``(a + b) / 2`` as numpy computes it (``a`` itself for an odd count).
+    """
+    n, w = values.shape
+    count = mask.sum(axis=1)
+    K = (w - 1) // 2
+    m_lo = K - (count - 1) // 2  # in [0, w - count]: the -inf fillers before the row's values
+    rank_out = np.cumsum(~mask, axis=1) - 1  # position of a masked-out sample among its row's
+    return _middle(_fill_outside(values, mask, rank_out < m_lo[:, None]), K, count)
+
+
+def _fill_outside(values: np.ndarray, mask: np.ndarray, low: np.ndarray) -> np.ndarray:
+    """``values`` where ``mask``, else -inf where ``low`` and +inf elsewhere, in ``values``' dtype."""
+    inf = values.dtype.type(np.inf)
+    return np.where(mask, values, np.where(low, -inf, inf))
+
+
+def _middle(filled: np.ndarray, K: int, count: np.ndarray, width: int | None = None) -> np.ndarray:
+    """The median of the ``count`` finite-ranked values of each row of :func:`_masked_median`'s array
+    (partitioned in place).
+
+    ``width`` is the width nanmedian saw: below 600 columns numpy takes a masked-array median
+    that returns ``(a + a) / 2`` for an odd count (the same number unless ``2a`` overflows)."""
+    filled.partition(K, axis=1)
+    part = filled
+    a = part[:, K]
+    b = part[:, K + 1 :].min(axis=1) if K + 1 < part.shape[1] else a
+    width = filled.shape[1] if width is None else width
+    with np.errstate(invalid="ignore", over="ignore"):
+        med = np.where(count % 2 == 1, (a + a) / 2 if width < 600 else a, (a + b) / 2)
+    return np.where(count > 0, med, np.nan)
 
 
 def noise_floor(power: np.ndarray, fp: np.ndarray, period_ns: float, *, guard_ns: float = 20.0,
@@ -288,23 +535,80 @@ def noise_floor(power: np.ndarray, fp: np.ndarray, period_ns: float, *, guard_ns
         the smallest positive normal float).
     """
     n, taps = power.shape
-    k = np.arange(taps)[None, :]
-    region = k < (fp - guard_ns / period_ns)[:, None]
-    short = region.sum(axis=1) * period_ns < min_noise_ns
-    if short.any():  # lower half of the whole buffer
-        half = power <= np.median(power, axis=1, keepdims=True)
-        region = np.where(short[:, None], half, region)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        masked = np.where(region, power, np.nan)
-        med = np.nanmedian(masked, axis=1)
-        keep = region & (power <= 10.0 * med[:, None])
-        noise = np.where(keep, power, 0.0).sum(axis=1) / np.maximum(keep.sum(axis=1), 1)
+    if not np.issubdtype(power.dtype, np.floating):
+        power = power.astype(float)
+    fp = np.asarray(fp)
+    noise = np.empty(n)
+    sc = Scratch()
+    for lo in range(0, n, _k.CHUNK_ROWS):  # rows are independent; chunks keep the temporaries in cache
+        sl = slice(lo, lo + _k.CHUNK_ROWS)
+        noise[sl] = _noise_floor(power[sl], fp[sl], period_ns, guard_ns, min_noise_ns, sc)
     return np.maximum(noise, np.finfo(float).tiny)
 
 
+def chunk_noise_floor(power: np.ndarray, fp: np.ndarray, period_ns: float, scratch: Scratch) -> np.ndarray:
+    """:func:`noise_floor` (default guard) of one chunk of float64 rows, with the buffers of ``scratch``."""
+    return np.maximum(_noise_floor(power, fp, period_ns, 20.0, 10.0, scratch), np.finfo(float).tiny)
+
+
+def _noise_floor(power, fp, period_ns, guard_ns, min_noise_ns, sc: Scratch) -> np.ndarray:
+    """:func:`noise_floor` of one chunk (before the floor at the smallest normal float)."""
+    n, taps = power.shape
+    k = np.arange(taps)
+    limit = fp - guard_ns / period_ns
+    # the noise region k < limit is a prefix of each row: its length
+    length = np.where(np.isnan(limit), 0, np.clip(np.ceil(np.nan_to_num(limit, posinf=taps, neginf=0)), 0, taps))
+    length = length.astype(np.int64)
+    short = length * period_ns < min_noise_ns
+    # nanmedian skips NaN samples, so such a row's region is no prefix: the general path (a
+    # non-finite row sum flags it, and an inf-only row, which that path handles as well)
+    nan_rows = ~np.isfinite(power.sum(axis=1))
+    general = short | nan_rows | (length == 0)
+    noise = np.empty(n)
+    fast = np.flatnonzero(~general)
+    if fast.size:
+        # prefix rows: the median over columns 0 .. width - 1, the sums over the full row
+        width = int(length[fast].max())
+        p, L = (power, length) if fast.size == n else (power[fast], length[fast])
+        head = p[:, :width]
+        K = (width - 1) // 2
+        m_lo = K - (L - 1) // 2  # -inf fillers right after each row's region, then +inf
+        # columns band .. width - 1 are outside some row's region; all before it are inside every row's
+        band = int(L.min())
+        col = k[None, band:width]
+        filled = sc.array("nf_filled", head.shape, head.dtype)
+        np.copyto(filled, head)
+        inf = filled.dtype.type(np.inf)
+        np.copyto(filled[:, band:], -inf, where=(col >= L[:, None]) & (col < (L + m_lo)[:, None]))
+        np.copyto(filled[:, band:], inf, where=col >= (L + m_lo)[:, None])
+        med = _middle(filled, K, L, taps)
+        keep = sc.array("nf_keep", head.shape, bool)
+        with np.errstate(invalid="ignore"):
+            np.less_equal(head, 10.0 * med[:, None], out=keep)
+        keep[:, band:] &= col < L[:, None]
+        drop = np.logical_not(keep, out=sc.array("nf_drop", head.shape, bool))
+        kept = sc.padded("sum", len(fast), taps, 0, width, 0.0, power.dtype)  # zeros after: the reference's row
+        np.copyto(kept[:, :width], head)
+        np.copyto(kept[:, :width], 0.0, where=drop)
+        noise[fast] = kept.sum(axis=1) / np.maximum(np.count_nonzero(keep, axis=1), 1)
+    slow = np.flatnonzero(general)
+    if slow.size:
+        p = power[slow]
+        region = k[None, :] < limit[slow, None]
+        sh = short[slow]
+        if sh.any():  # lower half of the whole buffer
+            half = p[sh] <= np.median(p[sh], axis=1, keepdims=True)
+            region[sh] = half
+        with np.errstate(invalid="ignore"):
+            med = _masked_median(p, region & ~np.isnan(p))  # width taps: as nanmedian saw it
+            keep = region & (p <= 10.0 * med[:, None])
+        noise[slow] = np.where(keep, p, 0.0).sum(axis=1) / np.maximum(keep.sum(axis=1), 1)
+    return noise
+
+
 def agnostic_power(frame: pd.DataFrame, before: int, after: int, *, period_ns: float = 1.0,
-                   reference_sigma_ns: float | None = None, guard_ns: float = 20.0) -> tuple[np.ndarray, np.ndarray]:
+                   reference_sigma_ns: float | None = None, guard_ns: float = 20.0,
+                   cir_blocks: CirBlocks | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Equalised power over the own noise floor on a TOA-aligned grid (linear, not dB).
 
     Parameters
@@ -319,6 +623,8 @@ def agnostic_power(frame: pd.DataFrame, before: int, after: int, *, period_ns: f
         Envelope std of the reference pulse (default :func:`reference_pulse_sigma_ns`).
     guard_ns : float
         Noise region ends this long before the TOA (:func:`noise_floor`).
+    cir_blocks : CirBlocks, optional
+        The frame's buffers, already stacked (:class:`CirBlocks`).
 
     Returns
     -------
@@ -331,15 +637,19 @@ def agnostic_power(frame: pd.DataFrame, before: int, after: int, *, period_ns: f
     ref = reference_pulse_sigma_ns() if reference_sigma_ns is None else float(reference_sigma_ns)
     out = np.zeros((len(frame), before + after))
     smoothing = np.zeros(len(frame))
+    sc = Scratch()
     for dev, native, pos in device_groups(frame):
-        amp = cir_amplitude(frame, pos, dev)
-        fp = check_fp_index(frame, pos, amp.shape[1])
-        power = amp * amp
+        rows = CirRows(frame, pos, dev, cir_blocks)
+        fp = check_fp_index(frame, pos, rows.taps)
         k_ns = equalisation_sigma_ns(dev.pulse_sigma_s * 1e9, ref)
-        if k_ns > 0:
-            power = gaussian_filter1d(power, k_ns / native, axis=1, mode="nearest", truncate=4.0)
-        noise = noise_floor(power, fp, native, guard_ns=guard_ns)
-        out[pos] = _resample(power / noise[:, None], fp, native, before, after, period_ns)
+        for lo in range(0, len(pos), _k.CHUNK_ROWS):  # rows are independent: chunks that fit the cache
+            sl = slice(lo, lo + _k.CHUNK_ROWS)
+            amp = rows.amplitude(sl)
+            power = amp * amp
+            if k_ns > 0:
+                power = gaussian_filter1d(power, k_ns / native, axis=1, mode="nearest", truncate=4.0)
+            noise = np.maximum(_noise_floor(power, fp[sl], native, guard_ns, 10.0, sc), np.finfo(float).tiny)
+            out[pos[sl]] = _resample(power / noise[:, None], fp[sl], native, before, after, period_ns)
         smoothing[pos] = k_ns
     return out, smoothing
 

@@ -111,9 +111,12 @@ def _from_cir(frame: pd.DataFrame, registers) -> dict[str, np.ndarray]:
     has &= np.isfinite(fp)
     if not has.any():
         return out
+    values = frame["cir_re"].to_numpy()
+    lengths = np.zeros(len(frame), dtype=np.int64)
+    lengths[has] = np.fromiter(map(len, values[has]), dtype=np.int64, count=int(has.sum()))
     keys = pd.DataFrame({
         "d": frame["device"].astype(str).to_numpy(),
-        "t": frame["cir_re"].map(lambda x: len(x) if x is not None else 0).to_numpy(),
+        "t": lengths,
         "p": np.round(_column(frame, "cir_period_ns"), 9),
     })
     rows = np.flatnonzero(has)
@@ -124,8 +127,8 @@ def _from_cir(frame: pd.DataFrame, registers) -> dict[str, np.ndarray]:
                 continue
         except Exception:  # noqa: BLE001 - unknown device: no CIR reading, the row is just missing it
             continue
-        re = np.stack([np.asarray(v, dtype=np.float64) for v in frame["cir_re"].to_numpy()[pos]])
-        im = np.stack([np.asarray(v, dtype=np.float64) for v in frame["cir_im"].to_numpy()[pos]])
+        re = _stack(frame["cir_re"].to_numpy()[pos])
+        im = _stack(frame["cir_im"].to_numpy()[pos])
         if re.shape != im.shape:
             continue
         fl = np.floor(fp[pos]).astype(np.int64)
@@ -146,6 +149,14 @@ def _from_cir(frame: pd.DataFrame, registers) -> dict[str, np.ndarray]:
                 vals = np.where(mask.sum(axis=1) >= 16, sd, np.nan)
             out[reg][pos] = vals
     return out
+
+
+def _stack(values: np.ndarray) -> np.ndarray:
+    """Row buffers as one float64 array: ``np.stack`` of them, one concatenation when they share a length."""
+    lengths = np.fromiter(map(len, values), dtype=np.int64, count=len(values))
+    if len(values) and (lengths == lengths[0]).all():
+        return np.concatenate(values).reshape(len(values), int(lengths[0])).astype(np.float64)
+    return np.stack([np.asarray(v, dtype=np.float64) for v in values])
 
 
 def _registers(frame: pd.DataFrame, registers, *, from_cir: bool) -> tuple[dict, dict]:

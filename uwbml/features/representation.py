@@ -68,22 +68,24 @@ import pandas as pd
 from sklearn.base import BaseEstimator, TransformerMixin
 
 from ..errors import DataValidationError, InvalidValueError
-from .cir import P4_FEATURE_KEYS, P4_FEATURES, cir_statistics, p4_features
+from .cir import P4_FEATURE_KEYS, P4_FEATURES, P4_GROUPS, _p4_params, p4_features
+from .cir_kernels import Scratch, batch_features
 from .cir_windows import (
+    CirBlocks,
+    CirRows,
     agnostic_power,
     calibrated_toa,
     check_cir_frame,
     check_fp_index,
     check_window,
+    chunk_noise_floor,
     cir_amplitude,
     device_groups,
     equalisation_sigma_ns,
-    magnitude_only_rows,
     noise_floor,
     power_db,
     reference_pulse_sigma_ns,
     row_label,
-    stack_cir,
     toa_window,
 )
 
@@ -180,6 +182,12 @@ class Representation(TransformerMixin, BaseEstimator):
         return self
 
     def transform(self, frame: pd.DataFrame) -> np.ndarray:
+        """The model input of every row of ``frame`` (see the class)."""
+        return self._transform(frame, None)
+
+    def _transform(self, frame: pd.DataFrame, cir_blocks: CirBlocks | None) -> np.ndarray:
+        """:meth:`transform` reading the CIRs from ``cir_blocks`` (the frame's buffers, stacked
+        once by :func:`uwbml.models.predictor.represent`) where given."""
         raise NotImplementedError
 
     def fit_transform(self, frame: pd.DataFrame, y=None) -> np.ndarray:
@@ -251,8 +259,8 @@ class NaiveWindow(Representation):
         self.max_ = {d: float(w[dev == d].max()) for d in pd.unique(dev)}
         return self
 
-    def transform(self, frame: pd.DataFrame) -> np.ndarray:
-        w = toa_window(frame, self.before, self.after, self.period_ns)
+    def _transform(self, frame: pd.DataFrame, cir_blocks: CirBlocks | None) -> np.ndarray:
+        w = toa_window(frame, self.before, self.after, self.period_ns, cir_blocks=cir_blocks)
         dev = frame["device"].astype(str).to_numpy()
         unseen = [d for d in pd.unique(dev) if d not in self.min_]
         if unseen:
@@ -323,17 +331,18 @@ class AgnosticWindow(Representation):
             return [f"noise_{b}" for b in base] + [f"peak_{b}" for b in base]
         return base
 
-    def _snr(self, frame: pd.DataFrame) -> np.ndarray:
+    def _snr(self, frame: pd.DataFrame, cir_blocks: CirBlocks | None = None) -> np.ndarray:
         if self.align == "calibrated":
             _check_fp_all(frame)  # before the shift, so the message quotes the row's own fp_index
-            taps = frame["cir_re"].map(len).to_numpy()
+            taps = _buffer_lengths(frame)
             frame = frame.assign(fp_index=np.minimum(calibrated_toa(frame), taps - 1))
         snr, _ = agnostic_power(frame, self.before, self.after, period_ns=self.period_ns,
-                                reference_sigma_ns=self.reference_sigma_ns, guard_ns=self.guard_ns)
+                                reference_sigma_ns=self.reference_sigma_ns, guard_ns=self.guard_ns,
+                                cir_blocks=cir_blocks)
         return snr
 
-    def transform(self, frame: pd.DataFrame) -> np.ndarray:
-        db = power_db(self._snr(frame))  # -inf outside the buffer
+    def _transform(self, frame: pd.DataFrame, cir_blocks: CirBlocks | None) -> np.ndarray:
+        db = power_db(self._snr(frame, cir_blocks))  # -inf outside the buffer
         r = self.dynamic_range_db
         noise = np.clip(db, 0.0, self.clip_high_db)
         if self.reference == "noise":
@@ -346,10 +355,15 @@ class AgnosticWindow(Representation):
         return np.hstack([noise, peak]).astype(np.float32)
 
 
+def _buffer_lengths(frame: pd.DataFrame) -> np.ndarray:
+    values = frame["cir_re"].to_numpy()
+    return np.fromiter(map(len, values), dtype=np.int64, count=len(values))
+
+
 def _check_fp_all(frame: pd.DataFrame) -> None:
     """fp_index inside each row's buffer (before any alignment shift)."""
     check_cir_frame(frame)
-    taps = frame["cir_re"].map(len).to_numpy()
+    taps = _buffer_lengths(frame)
     fp = frame["fp_index"].to_numpy(dtype=float)
     bad = fp > taps - 1
     if bad.any():
@@ -359,20 +373,55 @@ def _check_fp_all(frame: pd.DataFrame) -> None:
         )
 
 
-def _native_cir(frame: pd.DataFrame, pos: np.ndarray, device) -> tuple[np.ndarray, str]:
-    """CIR as reported (complex for DW) and the :mod:`uwbml.features.cir` kind (as the P4 pipeline).
+class _NativeCir:
+    """The CIRs of one device group as reported (validated, stored dtype) and the
+    :mod:`uwbml.features.cir` kind: what the P4 / extended features read.
 
-    A magnitude-only row of a complex chip becomes ``|h| + 0j``: the P4 / extended features use
-    the magnitude only, so they are the same as from the complex samples."""
-    re = stack_cir(frame, "cir_re", pos)
-    if device.cir_kind == "complex_baseband":
-        cir_amplitude(frame, pos, device)  # validates cir_im (or the magnitude-only rule)
-        mag = magnitude_only_rows(frame, pos)
-        im = np.zeros_like(re)
-        if (~mag).any():
-            im[~mag] = stack_cir(frame, "cir_im", pos[~mag])
-        return re + 1j * im, "amplitude"
-    return re, "energy" if device.cir_kind == "energy" else "amplitude"
+    ``magnitude(idx, scratch)`` gives ``|cir|`` and the power of the rows ``idx`` in float64,
+    ``np.abs`` of the complex samples for a complex chip (a magnitude-only row is ``|h| + 0j``:
+    the features use the magnitude only, so they are the same as from the complex samples).
+    """
+
+    def __init__(self, frame: pd.DataFrame, pos: np.ndarray, device, cir_blocks: CirBlocks | None = None):
+        rows = CirRows(frame, pos, device, cir_blocks)  # the checks of cir_amplitude, in its order
+        self.re, self.im = rows.re, rows.im
+        if device.cir_kind == "complex_baseband":
+            self.kind = "amplitude"
+        else:
+            self.kind = "energy" if device.cir_kind == "energy" else "amplitude"
+
+    def check_kind(self) -> None:
+        """The checks of :func:`uwbml.features.cir.p4_features` that the stored rows may fail."""
+        taps = self.taps
+        if taps < 3:
+            raise DataValidationError(f"cir needs at least 3 taps to find peaks; got {taps}")
+        if self.kind == "energy" and self.re.size and self.re.min() < 0:
+            bad = int(np.argwhere(self.re < 0)[0, 0])
+            raise DataValidationError(
+                f"kind='energy' expects non-negative energies; row {bad} has negative samples. "
+                "Use kind='amplitude' for signed CIRs."
+            )
+
+    @property
+    def taps(self) -> int:
+        return self.re.shape[1]
+
+    def magnitude(self, idx: np.ndarray, scratch) -> tuple[np.ndarray, np.ndarray]:
+        m = len(idx)
+        amp = scratch.array("native_amp", (m, self.taps))
+        rows = scratch.array("native_rows", (m, self.taps), self.re.dtype)
+        np.take(self.re, idx, axis=0, out=rows)
+        if self.im is not None:
+            c = scratch.array("native_cplx", (m, self.taps), np.complex128)
+            c.real[...] = rows
+            np.take(self.im, idx, axis=0, out=scratch.array("native_rows_im", (m, self.taps), self.im.dtype))
+            c.imag[...] = scratch.array("native_rows_im", (m, self.taps), self.im.dtype)
+            np.abs(c, out=amp)
+        else:
+            np.abs(rows, out=amp)
+        if self.kind == "energy":
+            return amp, amp
+        return amp, np.multiply(amp, amp, out=scratch.array("native_power", (m, self.taps)))
 
 
 @register_representation
@@ -381,21 +430,28 @@ class P4Features(Representation):
 
     name = "p4_features"
     _keys: ClassVar[tuple[str, ...]] = P4_FEATURES
+    #: the groups of :func:`uwbml.features.cir_kernels.chunk_features` behind the columns
+    _groups: ClassVar[tuple[str, ...]] = P4_GROUPS
 
     @property
     def feature_names(self) -> list[str]:
         return list(self._keys)
 
-    def _extra(self, cir, kind, period, fp) -> dict[str, np.ndarray]:  # noqa: ARG002
-        return {}
+    def _noise(self, period: float):  # noqa: ARG002
+        return None
 
-    def transform(self, frame: pd.DataFrame) -> np.ndarray:
+    def _transform(self, frame: pd.DataFrame, cir_blocks: CirBlocks | None) -> np.ndarray:
         out = np.zeros((len(frame), len(self._keys)), dtype=np.float32)
+        scratch = Scratch()  # buffers shared by the chunks of every device group
         for dev, period, pos in device_groups(frame):
-            cir, kind = _native_cir(frame, pos, dev)
-            fp = check_fp_index(frame, pos, cir.shape[1])
-            f = p4_features(cir, period, fp, kind=kind)
-            f.update(self._extra(cir, kind, period, fp))
+            cir = _NativeCir(frame, pos, dev, cir_blocks)
+            fp = check_fp_index(frame, pos, cir.taps)
+            cir.check_kind()
+            f = batch_features(cir.magnitude, fp, period, self._groups, noise=self._noise(period), scratch=scratch,
+                           **_p4_params(3, 0.6, 0.25, 2.0, period))
+            f.update({"mean_excess_delay_ns": f["med_ns"], "rms_delay_spread_ns": f["rms_ns"]})
+            if "noise_excess" in f:
+                f["noise_energy_db"] = power_db(np.maximum(f["noise_excess"], 1.0))
             out[pos] = np.column_stack([np.asarray(f[k], dtype=float) for k in self._keys])
         return np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0)  # undefined (zero-energy rows) -> 0
 
@@ -403,19 +459,17 @@ class P4Features(Representation):
 @register_representation
 class ExtendedFeatures(P4Features):
     """P4's features plus rise time, peak count, first-path power ratio, first-to-last peak delay
-    and the noise-relative energy (:data:`EXTENDED_FEATURES`), native units."""
+    and the noise-relative energy (:data:`EXTENDED_FEATURES`), native units.
+
+    ``noise_energy_db`` is ``10 log10(max(sum(power / noise - 1), 1))`` over the post-TOA
+    window, ``noise`` the row's :func:`noise_floor` of its native power."""
 
     name = "extended_features"
     _keys = EXTENDED_FEATURES
+    _groups = P4_GROUPS + ("noise_excess",)
 
-    def _extra(self, cir, kind, period, fp) -> dict[str, np.ndarray]:
-        stats = cir_statistics(cir, period, fp, kind)
-        amp = np.abs(cir)
-        power = amp * amp if kind == "amplitude" else amp
-        noise = noise_floor(power, fp, period)
-        start = np.floor(fp)[:, None]
-        excess = np.where(np.arange(power.shape[1])[None, :] >= start, power / noise[:, None] - 1.0, 0.0).sum(axis=1)
-        return {"first_last_ns": stats["first_last_ns"], "noise_energy_db": power_db(np.maximum(excess, 1.0))}
+    def _noise(self, period: float):
+        return lambda power, fp, scratch: chunk_noise_floor(power, fp, period, scratch)
 
 
 @register_representation
@@ -446,10 +500,10 @@ class AgnosticFeatures(Representation):
     def feature_names(self) -> list[str]:
         return list(AGNOSTIC_FEATURES)
 
-    def transform(self, frame: pd.DataFrame) -> np.ndarray:
+    def _transform(self, frame: pd.DataFrame, cir_blocks: CirBlocks | None) -> np.ndarray:
         win = AgnosticWindow(before=self.before, after=self.after, reference="noise",
                              reference_sigma_ns=self.reference_sigma_ns, guard_ns=self.guard_ns)
-        snr = win._snr(frame)
+        snr = win._snr(frame, cir_blocks)
         b = self.before
         gated = np.where(snr >= 10.0 ** (self.noise_gate_db / 10.0), snr - 1.0, 0.0)
         total = gated[:, b:].sum(axis=1)
@@ -613,8 +667,8 @@ class AgnosticLinkFeatures(Representation):
         """Range error (m) from a regressor's prediction of ``e - offset``: ``offset + correction_scale * r``."""
         return self.error_offset(frame) + self.correction_scale * np.asarray(residual_m, dtype=float).reshape(len(frame))
 
-    def transform(self, frame: pd.DataFrame) -> np.ndarray:
-        f = self._base.transform(frame)  # validates the CIR columns and device names first
+    def _transform(self, frame: pd.DataFrame, cir_blocks: CirBlocks | None) -> np.ndarray:
+        f = self._base._transform(frame, cir_blocks)  # validates the CIR columns and device names first
         dev = self._require(frame)
         names = list(AGNOSTIC_FEATURES)
         d = np.maximum(pd.to_numeric(frame["measured_distance_m"], errors="coerce").to_numpy(dtype=float), 0.1)

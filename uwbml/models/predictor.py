@@ -97,7 +97,10 @@ def represent(rep: Any, frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     CIR representations: :func:`cir_row_status`, then :func:`transform_rows`; a representation
     with ``transform_status`` (``diagnostic_features``) gives both in one pass over the inputs."""
     if needs_cir(rep):
-        return transform_rows(rep, frame, cir_row_status(frame))
+        from ..features.cir_windows import CirBlocks
+
+        blocks = CirBlocks(frame)  # each buffer copied once, for the checks and the representation
+        return transform_rows(rep, frame, cir_row_status(frame, cir_blocks=blocks), cir_blocks=blocks)
     X, status = rep.transform_status(frame)
     status = np.asarray(status, dtype=object).copy()
     status[(status == "ok") & ~np.isfinite(X).all(axis=1)] = "nonfinite_features"
@@ -111,8 +114,15 @@ def _cir_kinds(devices: np.ndarray) -> dict[str, str]:
     return {d: get_device(d).cir_kind for d in pd.unique(devices)}
 
 
-def cir_row_status(frame: pd.DataFrame) -> np.ndarray:
+def cir_row_status(frame: pd.DataFrame, *, cir_blocks: Any = None) -> np.ndarray:
     """Per-row validity of the CIR inputs, before any representation runs.
+
+    Parameters
+    ----------
+    frame : DataFrame
+        Data-contract rows.
+    cir_blocks : uwbml.features.cir_windows.CirBlocks, optional
+        ``frame``'s buffers, already stacked (made here otherwise).
 
     Returns
     -------
@@ -123,38 +133,33 @@ def cir_row_status(frame: pd.DataFrame) -> np.ndarray:
     status = np.full(n, "ok", dtype=object)
     if n == 0:
         return status
+    if cir_blocks is None:
+        from ..features.cir_windows import CirBlocks
+
+        cir_blocks = CirBlocks(frame)
     devices = frame["device"].astype(str).to_numpy()
     kinds = _cir_kinds(devices)
-    re = frame["cir_re"].to_numpy(dtype=object)
     has_re = ~frame["cir_re"].isna().to_numpy()
-    lengths = np.fromiter(
-        (len(x) if h else 0 for x, h in zip(re, has_re, strict=True)), dtype=np.int64, count=n
-    )
+    lengths = cir_blocks.lengths("cir_re")
+    rows = np.arange(n)
     # a NaN or inf anywhere in a buffer makes its float64 sum non-finite
-    sums = np.fromiter(
-        (
-            float(np.sum(x, dtype=np.float64)) if ln else np.nan
-            for x, ln in zip(re, lengths, strict=True)
-        ),
-        dtype=np.float64,
-        count=n,
-    )
+    sums = cir_blocks.row_sums("cir_re", rows)
     bad = has_re & ((lengths == 0) | ~np.isfinite(sums))
-    complex_rows = np.array([kinds[d] == "complex_baseband" for d in devices])
+    complex_rows = np.isin(devices, [d for d, k in kinds.items() if k == "complex_baseband"])
     if complex_rows.any():
         # a complex chip's row without cir_im is a magnitude-only CIR (the contract: every
         # cir_re sample >= 0, e.g. eWINE); with a negative sample it is missing its imaginary part
         has_im = (~frame["cir_im"].isna().to_numpy()) if "cir_im" in frame.columns else np.zeros(n, dtype=bool)
         idx = np.flatnonzero(complex_rows & has_re)
-        mins = np.fromiter((float(np.min(re[i])) if lengths[i] else np.nan for i in idx[~has_im[idx]]),
-                           dtype=np.float64, count=int((~has_im[idx]).sum()))
-        status[idx[~has_im[idx]][~(mins >= 0)]] = "missing_cir"
+        mag = idx[~has_im[idx]]
+        mins = cir_blocks.row_mins("cir_re", mag)
+        status[mag[~(mins >= 0)]] = "missing_cir"
         if "cir_im" in frame.columns:
-            im = frame["cir_im"].to_numpy(dtype=object)
-            for i in idx[has_im[idx]]:
-                x = im[i]
-                if len(x) != lengths[i] or not np.isfinite(np.sum(x, dtype=np.float64)):
-                    bad[i] = True
+            with_im = idx[has_im[idx]]
+            same = cir_blocks.lengths("cir_im")[with_im] == lengths[with_im]
+            bad[with_im[~same]] = True
+            with_im = with_im[same]
+            bad[with_im[~np.isfinite(cir_blocks.row_sums("cir_im", with_im))]] = True
     period = pd.to_numeric(frame["cir_period_ns"], errors="coerce").to_numpy(dtype=np.float64)
     with np.errstate(invalid="ignore"):
         bad |= ~(period > 0)
@@ -170,12 +175,14 @@ def cir_row_status(frame: pd.DataFrame) -> np.ndarray:
 
 
 def transform_rows(
-    rep: Any, frame: pd.DataFrame, status: np.ndarray
+    rep: Any, frame: pd.DataFrame, status: np.ndarray, *, cir_blocks: Any = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """``rep.transform`` on the rows whose status is ``ok``; NaN rows elsewhere.
 
     A ``ValueError`` from the representation on the batch is resolved row by row
-    (only then), so one bad row costs its own prediction, not the batch.
+    (only then), so one bad row costs its own prediction, not the batch.  With
+    ``cir_blocks`` (``frame``'s stacked buffers, :class:`~uwbml.features.cir_windows.CirBlocks`)
+    a uwbml representation reads its CIRs from them instead of stacking them again.
 
     Returns
     -------
@@ -190,7 +197,7 @@ def transform_rows(
     if idx.size:
         sub = frame.iloc[idx]
         try:
-            X[idx] = rep.transform(sub)
+            X[idx] = _transform(rep, sub, None if cir_blocks is None else cir_blocks.subset(idx))
         except ValueError:
             for i in idx:
                 try:
@@ -201,6 +208,15 @@ def transform_rows(
     status[nonfinite] = "nonfinite_features"
     X[status != "ok"] = np.nan
     return X, status
+
+
+def _transform(rep: Any, frame: pd.DataFrame, cir_blocks: Any) -> np.ndarray:
+    """``rep.transform(frame)``, from ``cir_blocks`` where the representation reads them."""
+    from ..features.representation import Representation
+
+    if cir_blocks is not None and isinstance(rep, Representation) and type(rep).transform is Representation.transform:
+        return rep._transform(frame, cir_blocks)
+    return rep.transform(frame)
 
 
 def _representation_from_state(name: str, state: dict) -> Any:
