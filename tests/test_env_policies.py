@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import uwbml.envs  # noqa: F401  (registers the environments)
+from uwbml.envs.anchor_selection import AnchorSelectionEnv
 from uwbml.envs.imitation import (
     ImitationPolicy,
     LearnedInitiatorPolicy,
@@ -181,6 +182,20 @@ def test_ppo_runs_on_the_env():
     obs, _ = env.reset(seed=0, options={"floor_plan_seed": 0})
     a, _ = model.predict(obs, deterministic=True)
     assert env.action_space.contains(a)
+
+
+def test_ppo_experiment_trains_on_the_batched_env():
+    pytest.importorskip("stable_baselines3")
+    from uwbml.experiments.ppo_anchor_policy import train_ppo
+
+    setting = {"n_envs": 2, "n_steps": 16, "batch_size": 16, "n_epochs": 1, "total_timesteps": 32, "n_eval": 2}
+    kw = {"n_anchors": 6, "episode_steps": 10, "lam": 0.05}
+    policy, record, _ = train_ppo(setting, kw, 0, lambda msg: None)  # 16 steps per tag: autoresets included
+    assert record["total_timesteps"] >= 32 and record["training_episodes"] >= 2 * 2
+    assert record["held_out_plans_seen_in_training"] == 0 and record["curve"]
+    env = AnchorSelectionEnv(**kw)
+    obs, info = env.reset(seed=0)
+    assert env.action_space.contains(policy.act(obs, info, env))
 
 
 def _run_experiment(out, *extra) -> int:

@@ -14,7 +14,9 @@ trades the position error against the energy spent.
 Every epoch *all* anchors are measured internally, so any subset can be scored
 in hindsight for the epoch about to be localised (:meth:`AnchorSelectionEnv.evaluate_subsets`,
 batched over subsets); the action only decides which measurements are used
-and paid for, and only those reach the observation.
+and paid for, and only those reach the observation.  The per-step state and the epoch are
+``_Epochs``, vectorised over tags: the environment is one row,
+:class:`uwbml.envs.vector.AnchorSelectionVecEnv` steps B at once.
 
 Measurements (``mode``):
 
@@ -112,7 +114,7 @@ from ..devices import DeviceProfile, get_device
 from ..errors import InvalidValueError
 from ..features.nlos_proxy import nlos_proxy
 from ..localization import DEGENERATE_RTOL, localize
-from ..localization.solve import P4, solve_ranges_one
+from ..localization.solve import P4, _row_dot, solve_ranges_one, solve_ranges_rows
 from ..localization.subsets import anchor_subsets
 from ..models.ood import OutOfDistributionWarning
 from ..models.predictor import Predictor
@@ -370,6 +372,7 @@ class AnchorSelectionEnv(gym.Env):
         self._obs_low = self.observation_space.low.astype(float)
         self._obs_high = self.observation_space.high.astype(float)
         self._plan: FloorPlan | None = None
+        self._state = _Epochs(self, 1)
         self._t = -1  # epoch the next step localises; -1 before reset
 
     # ------------------------------------------------------------------ episode set-up
@@ -433,13 +436,9 @@ class AnchorSelectionEnv(gym.Env):
             self._epoch_seeds = rng.integers(0, 2**63 - 1, size=n_t)
             self._cir_cache: dict[int, tuple] = {}
 
-        n = self.n_anchors
-        self._feat = np.zeros((n, len(FEATURES)))
-        self._feat[:, _F["nlos_prob"]] = 0.5
-        self._energy_used = 0.0
-        self._last_fix = plan.anchor_positions_m.mean(axis=0)
-        self._t = 0
-        info = self._epoch(np.ones(n, dtype=bool), charge=False)
+        self._los = self._geom.los
+        self._state.start_episode(0, self)
+        info = self._epoch(np.ones(self.n_anchors, dtype=bool), charge=False)
         info["action_repaired"] = False
         return self._observation(), info
 
@@ -455,6 +454,7 @@ class AnchorSelectionEnv(gym.Env):
                 g.condition, self.error_rho(), rng, family=self.empirical_family, white_share=self.error_white_share
             )
         self._ranges = np.maximum(d + err, 0.0)
+        self._finite = np.isfinite(self._ranges)
         self._rx, self._fp = empirical_link_powers(
             d, g.wall_crossed, g.human_crossed, self._plan.wall_material, self.device, rng
         )
@@ -546,76 +546,47 @@ class AnchorSelectionEnv(gym.Env):
         if a.dtype != bool and not np.all((a == 0) | (a == 1)):
             raise InvalidValueError(f"action values must be 0 or 1, got {np.unique(a).tolist()}")
         sel = a.astype(bool)
-        if self.k is None or int(sel.sum()) == self.k:
+        if self.k is None or int(np.count_nonzero(sel)) == self.k:
             return sel
         # exactly-K repair: selected first, then lower NLOS probability, then lower index
-        order = np.lexsort((np.arange(self.n_anchors), self._feat[:, _F["nlos_prob"]], ~sel))
-        out = np.zeros(self.n_anchors, dtype=bool)
-        out[order[: self.k]] = True
-        return out
+        return project_rows(sel[None], self._feat[None, :, _F["nlos_prob"]], self.k)[0]
 
     # ------------------------------------------------------------------ epoch
-    def _epoch(self, used: np.ndarray, *, charge: bool) -> dict:
-        t = self._t
-        ranges, rx, fp, prob = self._measurement(t)
-        self._last_ranges = np.array(ranges, dtype=float)
-        finite = np.isfinite(ranges)
-        got = used & finite
-        pos, status = _fix_single(
-            self._plan.anchor_positions_m, ranges, got, self._x_r, int((used & ~finite).sum())
-        )
-        anchors = self._plan.anchor_positions_m
-        if pos is not None:
-            self._last_fix = pos
-            residual = np.where(got, ranges - np.linalg.norm(anchors - pos, axis=1), np.nan)  # P4 eq. (6)
-        else:
-            residual = np.full(self.n_anchors, np.nan)
-        estimate = self._last_fix
-        err = float(np.linalg.norm(estimate - self._true[t]))
-        n_ranged = int(used.sum())
-        energy = n_ranged * self.energy_per_anchor_mj if charge else 0.0
-        self._energy_used += energy
+    # the episode's per-step state is row 0 of an _Epochs (the vector env holds B rows)
+    @property
+    def _t(self) -> int:
+        return int(self._state.t[0])
 
-        f = self._feat
-        f[:, _F["age_steps"]] += 1
-        f[got, _F["age_steps"]] = 0
-        f[got, _F["range_m"]] = ranges[got]
-        f[got, _F["rx_power_dbm"]] = rx[got]
-        f[got, _F["fp_power_dbm"]] = fp[got]
-        has_res = np.isfinite(residual)
-        f[has_res, _F["residual_m"]] = residual[has_res]
-        p = nlos_proxy(rx, fp, residual)
-        if prob is not None:
-            p = np.where(np.isfinite(prob), prob, p)
-        f[got, _F["nlos_prob"]] = p[got]
-        off = anchors - estimate
-        f[:, _F["dx_to_fix_m"] : _F["dz_to_fix_m"] + 1] = off
-        f[:, _F["dist_to_fix_m"]] = np.linalg.norm(off, axis=1)
-        self._t = t + 1
-        return {
-            "position_error_m": err,
-            "energy_mj": energy,
-            "n_ranged": n_ranged,
-            "fix_status": status,
-            "true_position_m": self._true[t].copy(),
-            "estimate_m": estimate.copy(),
-            "anchor_positions_m": anchors.copy(),
-            "los": self._geom.los[t].copy(),
-            "rx_power_dbm": f[:, _F["rx_power_dbm"]].copy(),
-            "ranged": used.copy(),
-            "action_mask": np.ones(self.n_anchors, dtype=np.int8),
-            "epoch": t,
-            "energy_used_mj": self._energy_used,
-        }
+    @_t.setter
+    def _t(self, value: int) -> None:
+        self._state.t[0] = value
+
+    @property
+    def _feat(self) -> np.ndarray:
+        return self._state.feat[0]
+
+    @property
+    def _last_fix(self) -> np.ndarray:
+        return self._state.last_fix[0]
+
+    @property
+    def _energy_used(self) -> float:
+        return float(self._state.energy_used[0])
+
+    def _epoch(self, used: np.ndarray, *, charge: bool) -> dict:
+        rows = np.zeros(1, dtype=np.intp)
+        ranges, rx, fp, prob = self._measurement(self._t)
+        self._last_ranges = np.array(ranges, dtype=float)
+        finite = self._finite[self._t] if self.mode == "empirical" else np.isfinite(ranges)
+        self._state.anchors = self._plan.anchor_positions_m[None]  # the plan is the source (a view)
+        out = self._state.epoch(
+            rows, used[None], ranges[None], rx[None], fp[None], None if prob is None else prob[None],
+            finite[None], charge=charge,
+        )
+        return self._state.info(out, 0)
 
     def _observation(self) -> np.ndarray:
-        left = (
-            self.energy_budget_mj - self._energy_used
-            if self.energy_budget_mj is not None
-            else self.episode_steps - (self._t - 1)
-        )
-        obs = np.concatenate([self._feat.ravel(), [self._energy_used, left]])
-        return np.clip(obs, self._obs_low, self._obs_high).astype(np.float32)
+        return self._state.observation(np.zeros(1, dtype=np.intp))[0]
 
     def step(self, action):
         self._require_reset()
@@ -624,7 +595,7 @@ class AnchorSelectionEnv(gym.Env):
         used = self.project_action(action)
         oracle = self.best_subset() if self._oracle else None
         info = self._epoch(used, charge=True)
-        info["action_repaired"] = bool(np.any(used != np.asarray(action).astype(bool)))
+        info["action_repaired"] = self._repaired(used, action)
         if oracle is not None:
             info["oracle_subset"] = oracle
         reward = -info["position_error_m"] - self.lam * info["energy_mj"]
@@ -633,6 +604,12 @@ class AnchorSelectionEnv(gym.Env):
         if terminated:
             self._t = self.episode_steps + 1
         return self._observation(), float(reward), bool(terminated), bool(truncated and not terminated), info
+
+    def _repaired(self, used: np.ndarray, action) -> bool:
+        """Whether the exactly-K projection changed the action (never without ``k``)."""
+        if self.k is None:
+            return False
+        return bool(np.any(used != np.asarray(action).astype(bool)))
 
     # ------------------------------------------------------------------ hindsight
     def evaluate_subsets(self, subsets, errors_m=None) -> tuple[np.ndarray, np.ndarray]:
@@ -729,3 +706,152 @@ class AnchorSelectionEnv(gym.Env):
             f"epoch {t}: tag {np.round(self._true[t], 2).tolist()} fix {np.round(self._last_fix, 2).tolist()} "
             f"energy {self._energy_used:.2f} mJ | links: {cond}"
         )
+
+
+def project_rows(sel: np.ndarray, nlos_prob: np.ndarray, k: int | None) -> np.ndarray:
+    """Exactly-K projection of B selections at once, (B, N) bool (see :meth:`AnchorSelectionEnv.project_action`).
+
+    Rows with ``k`` selected anchors (or ``k`` None) are kept; the others keep their selected
+    anchors first, then those of lower NLOS-probability feature, then lower index, up to ``k``.
+    """
+    if k is None:
+        return sel
+    need = np.count_nonzero(sel, axis=1) != k
+    if not need.any():
+        return sel
+    n_rows, n = sel.shape
+    order = np.lexsort((np.broadcast_to(np.arange(n), sel.shape), nlos_prob, ~sel), axis=-1)
+    out = np.zeros_like(sel)
+    out[np.arange(n_rows)[:, None], order[:, :k]] = True
+    return np.where(need[:, None], out, sel)
+
+
+class _Epochs:
+    """The per-step state of ``B`` AnchorSelection episodes and their epoch, vectorised over them.
+
+    :class:`AnchorSelectionEnv` keeps its episode in row 0 of one (``B = 1``);
+    :class:`uwbml.envs.vector.AnchorSelectionVecEnv` steps ``B`` tags at once.  Each row's
+    operations are those the environment always did on its own arrays (elementwise, the same
+    reductions over the same elements, :func:`~uwbml.localization.solve.solve_ranges_rows`
+    for the fixes), so a row gives what a lone environment gives, bit for bit.
+
+    Episode arrays (``anchors``, ``x_r``, ``true``) are views of the environment's own for
+    ``B = 1`` and copies in rows of preallocated arrays otherwise.
+    """
+
+    def __init__(self, env: AnchorSelectionEnv, n_rows: int):
+        self.env = env  # the configuration
+        b, n, n_t = int(n_rows), env.n_anchors, env.episode_steps + 1
+        self.n_rows = b
+        self.feat = np.zeros((b, n, len(FEATURES)))
+        self.last_fix = np.zeros((b, _DIM))
+        self.energy_used = np.zeros(b)
+        self.t = np.full(b, -1, dtype=np.int64)
+        self.anchors = np.zeros((b, n, _DIM))
+        self.x_r = np.zeros((b, _DIM))
+        self.true = np.zeros((b, n_t, _DIM))
+        self.los = np.zeros((b, n_t, n), dtype=bool)
+
+    def start_episode(self, b: int, env: AnchorSelectionEnv) -> None:
+        """Row ``b`` takes the new episode of ``env`` (just drawn by its ``reset``), before its acquisition epoch."""
+        anchors = env._plan.anchor_positions_m
+        if self.n_rows == 1 and env._state is self:  # the environment's own state: views, no copies
+            self.anchors, self.x_r, self.true, self.los = anchors[None], env._x_r[None], env._true[None], env._los[None]
+        else:
+            self.anchors[b], self.x_r[b], self.true[b], self.los[b] = anchors, env._x_r, env._true, env._los
+        self.feat[b] = 0.0
+        self.feat[b, :, _F["nlos_prob"]] = 0.5
+        self.energy_used[b] = 0.0
+        self.last_fix[b] = anchors.mean(axis=0)
+        self.t[b] = 0
+
+    def copy_row(self, b: int, src: _Epochs) -> None:
+        """Row ``b`` takes row 0 of ``src`` (an environment's state after its acquisition epoch)."""
+        self.feat[b], self.last_fix[b], self.energy_used[b], self.t[b] = src.feat[0], src.last_fix[0], src.energy_used[0], src.t[0]
+        self.anchors[b], self.x_r[b], self.true[b], self.los[b] = src.anchors[0], src.x_r[0], src.true[0], src.los[0]
+
+    def epoch(self, rows, used, ranges, rx, fp, prob, finite, *, charge: bool) -> dict:
+        """Localise the epoch ``t`` of each row of ``rows`` (R,) with the anchors ``used`` (R, N).
+
+        ``ranges``, ``rx``, ``fp`` (R, N) are the epoch's measurements, ``prob`` (R, N) the
+        predictor's NLOS probabilities or None, ``finite`` = ``isfinite(ranges)``.  Updates
+        the rows' state and returns per-row arrays (:meth:`info` makes one row's ``info``).
+        """
+        env = self.env
+        t = self.t[rows]
+        anchors = self.anchors[rows] if self.n_rows > 1 else self.anchors
+        got = used & finite
+        n_got = np.count_nonzero(got, axis=1)
+        if len(rows) == 1:  # one epoch: the one-row fast path (row for row the same as the batch one)
+            n_nan = int(np.count_nonzero(used & ~finite)) if n_got[0] < _DIM + 1 else 0  # read only then
+            pos, st = _fix_single(anchors[0], ranges[0], got[0], self.x_r[rows[0]], n_nan)
+            status = np.array([st], dtype=object)
+            x = np.full((1, _DIM), np.nan) if pos is None else pos[None]
+        else:
+            x, status = solve_ranges_rows(anchors, ranges, got, self.x_r[rows], settings=P4, degenerate_rtol=DEGENERATE_RTOL)
+            status = status.astype(object)  # room for the caller's statuses
+            few = n_got < _DIM + 1
+            if few.any():
+                n_nan = np.count_nonzero(used & ~finite, axis=1)
+                status[few] = np.where(n_got[few] + n_nan[few] >= _DIM + 1, "nan_range", "too_few_anchors")
+        has = np.array([st in P4.has_fix for st in status.tolist()])  # (a few rows; np.isin costs 10 us)
+        if has.all():
+            self.last_fix[rows] = x
+        else:
+            self.last_fix[rows[has]] = x[has]
+        # P4 eq. (6); NaN where not ranged or no fix (x is NaN there)
+        residual = np.where(got, ranges - np.linalg.norm(anchors - x[:, None, :], axis=2), np.nan)
+        estimate = self.last_fix[rows]
+        true_t = self.true[rows, t]
+        err = np.sqrt(_row_dot(estimate - true_t))
+        n_ranged = np.count_nonzero(used, axis=1)
+        energy = n_ranged * env.energy_per_anchor_mj if charge else np.zeros(len(rows))
+        self.energy_used[rows] += energy
+
+        f = self.feat[rows] if self.n_rows > 1 else self.feat
+        age = f[..., _F["age_steps"]]
+        f[..., _F["age_steps"]] = np.where(got, 0.0, age + 1)
+        for name, v in (("range_m", ranges), ("rx_power_dbm", rx), ("fp_power_dbm", fp)):
+            f[..., _F[name]] = np.where(got, v, f[..., _F[name]])
+        has_res = np.isfinite(residual)
+        f[..., _F["residual_m"]] = np.where(has_res, residual, f[..., _F["residual_m"]])
+        p = nlos_proxy(rx, fp, residual)
+        if prob is not None:
+            p = np.where(np.isfinite(prob), prob, p)
+        f[..., _F["nlos_prob"]] = np.where(got, p, f[..., _F["nlos_prob"]])
+        off = anchors - estimate[:, None, :]
+        f[..., _F["dx_to_fix_m"] : _F["dz_to_fix_m"] + 1] = off
+        f[..., _F["dist_to_fix_m"]] = np.linalg.norm(off, axis=2)
+        if self.n_rows > 1:
+            self.feat[rows] = f
+        self.t[rows] = t + 1
+        return {"rows": rows, "t": t, "error_m": err, "energy_mj": energy, "n_ranged": n_ranged, "status": status,
+                "estimate_m": estimate, "used": used}
+
+    def info(self, out: dict, i: int) -> dict:
+        """The environment's ``info`` of row ``i`` of an :meth:`epoch` result."""
+        b, t = int(out["rows"][i]), int(out["t"][i])
+        return {
+            "position_error_m": float(out["error_m"][i]),
+            "energy_mj": float(out["energy_mj"][i]),
+            "n_ranged": int(out["n_ranged"][i]),
+            "fix_status": str(out["status"][i]),
+            "true_position_m": self.true[b, t].copy(),
+            "estimate_m": out["estimate_m"][i].copy(),
+            "anchor_positions_m": self.anchors[b].copy(),
+            "los": self.los[b, t].copy(),
+            "rx_power_dbm": self.feat[b, :, _F["rx_power_dbm"]].copy(),
+            "ranged": out["used"][i].copy(),
+            "action_mask": np.ones(self.env.n_anchors, dtype=np.int8),
+            "epoch": t,
+            "energy_used_mj": float(self.energy_used[b]),
+        }
+
+    def observation(self, rows: np.ndarray) -> np.ndarray:
+        """Observations (R, N * F + 2) of the rows."""
+        env = self.env
+        used = self.energy_used[rows]
+        left = env.energy_budget_mj - used if env.energy_budget_mj is not None else env.episode_steps - (self.t[rows] - 1)
+        feat = self.feat[rows] if self.n_rows > 1 else self.feat
+        obs = np.concatenate([feat.reshape(len(rows), -1), used[:, None], left[:, None]], axis=1)
+        return np.clip(obs, env._obs_low, env._obs_high).astype(np.float32)

@@ -11,7 +11,10 @@ The environment only coordinates (issue 17): the slot physics (timing, P6 eq. 20
 Table 2 noise model; the slot simulator, eqs. 8-12) is :mod:`uwbml.sim.tdoa_slots`, the
 solver (eq. 14) :func:`uwbml.localization.tdoa.tdoa_gauss_newton` on the shared solver core,
 the P6 Table 6 harness :func:`uwbml.evaluation.tdoa_table6.tdoa_schedule_table`.  The physics
-and the solver are re-exported here.
+and the solver are re-exported here.  The episode state and the slot step are ``_Slots``,
+vectorised over tags (the environment is one row; :class:`uwbml.envs.vector.TdoaSchedulingVecEnv`
+steps B); a lone slot is solved by :func:`uwbml.localization.solve.tdoa_fix_one` (the same fix
+as ``tdoa_gauss_newton``, bit for bit, without the batch overhead).
 
 Baselines (P6 sec. III-D): :func:`baseline_schedule` for ``fi_fr``, ``fi_cr``,
 ``ci_fr``, ``ci_cr``; :class:`TdoaBaseline` policy objects.
@@ -24,6 +27,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..errors import InvalidValueError
+from ..localization.solve import _row_dot, scalar_tdoa_exact, tdoa_fix_one
 from ..localization.tdoa import tdoa_gauss_newton
 from ..sim.tdoa_slots import (
     C_M_S,
@@ -33,6 +37,7 @@ from ..sim.tdoa_slots import (
     reply_delay_s,
     simulate_tdoa_slots,
     slot_duration_s,
+    slot_noise_draws,
     table2_noise_model,
 )
 
@@ -316,47 +321,31 @@ class TdoaSchedulingEnv(gym.Env):
         # finite bounds (gymnasium's checker and most RL libraries expect them); values are
         # clipped into them, far beyond any physical residual (m), count or duration (ms)
         self.observation_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (n_obs,), dtype=np.float32)
-        self.slot_index = 0
+        self._slots = _Slots(self, 1)
 
     # -- episode state ------------------------------------------------------------------
+    @property
+    def slot_index(self) -> int:
+        """Slots stepped in this episode (0 after ``reset``)."""
+        return int(self._slots.slot_index[0])
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        rng, n = self.np_random, self.n_anchors
-        ppm = self.clock_ppm * 1e-6
-        self._e_tag = float(rng.uniform(-ppm, ppm))
-        self._e_anchor = rng.uniform(-ppm, ppm, n)
-        lo, hi = self.anchors_m.min(axis=0), self.anchors_m.max(axis=0)
-        centre = rng.uniform(lo + [1.5, 1.5, 0.0], hi - [1.5, 1.5, 0.0])
-        centre[2] = rng.uniform(0.8, 1.2)
-        ang = rng.uniform(0, np.pi)
-        self._rail = (centre, np.array([np.cos(ang), np.sin(ang), 0.0]))
-        self._rail_phase = float(rng.uniform(0, 2 * 1.4))
-        self.slot_index = 0
-        self._time_s = 0.0
-        self._rr_count = np.zeros(n, dtype=np.int64)
-        w, k = self.window_slots, self.k
-        self._buf_init = np.zeros((w, k), dtype=np.intp)
-        self._buf_resp = np.zeros((w, k), dtype=np.intp)
-        self._buf_tdoa = np.zeros((w, k))
-        self._buf_valid = np.zeros((w, k), dtype=bool)
-        self._fix = self.anchors_m.mean(axis=0)
-        self._resp_res = np.zeros(n)
-        self._init_mean = np.zeros(n)
-        self._init_rms = np.zeros(n)
-        self._since_init = np.full(n, float(self.episode_slots))
-        self._since_resp = np.full(n, float(self.episode_slots))
-        self._energy_mj = 0.0
-        self._last_duration_ms = 0.0
-        return self._obs(), {
-            "true_position_m": self._tag_position(0.0),
-            "anchor_positions_m": self.anchors_m.copy(),
-        }
+        info = self._slots.reset_row(0, self.np_random)
+        return self._slots.observation(np.zeros(1, dtype=np.intp))[0], info
+
+    @property
+    def _e_tag(self) -> float:
+        """The episode's tag clock error (dimensionless; :func:`uwbml.evaluation.tdoa_table6` reads it)."""
+        return float(self._slots.e_tag[0])
+
+    @property
+    def _e_anchor(self) -> np.ndarray:
+        """The episode's anchor clock errors, (N,)."""
+        return self._slots.e_anchor[0]
 
     def _tag_position(self, t_s: float) -> np.ndarray:
-        centre, direction = self._rail
-        s = (self._rail_phase + 0.1 * t_s) % 2.8  # 10 cm/s, back and forth on 1.4 m
-        along = np.where(s < 1.4, s, 2.8 - s) - 0.7
-        return centre + along * direction
+        return self._slots.tag_position(np.zeros(1, dtype=np.intp), np.array([t_s]))[0]
 
     def _parse_action(self, action) -> tuple[int, np.ndarray]:
         n, k = self.n_anchors, self.k
@@ -377,7 +366,7 @@ class TdoaSchedulingEnv(gym.Env):
             if self.responders == "fixed":
                 resp = np.delete(np.arange(n), init)[:k]
             else:
-                resp = _rr_responders(init, int(self._rr_count[init]), n, k)
+                resp = _rr_responders(init, int(self._slots.rr_count[0, init]), n, k)
             return init, resp
         a = np.asarray(action)
         if (
@@ -402,99 +391,220 @@ class TdoaSchedulingEnv(gym.Env):
 
     def step(self, action):
         init, resp = self._parse_action(action)
-        n_resp = int((resp >= 0).sum())
-        duration_s = float(slot_duration_s(n_resp))
-        tag = self._tag_position(self._time_s)
-        meas = simulate_tdoa_slots(
-            self.anchors_m,
-            tag[None, :],
-            np.array([init]),
-            resp[None, :],
-            tag_clock_error=self._e_tag,
-            anchor_clock_error=self._e_anchor,
-            obstructed=self.obstructed,
-            noise=self.noise,
-            delta_m=self.delta_m,
-            delta_spread_m=self.delta_spread_m,
-            cfo_correction=self.cfo_correction,
-            rng=self.np_random,
-        )
-        row = self.slot_index % self.window_slots
-        self._buf_init[row] = init
-        self._buf_resp[row] = np.where(resp >= 0, resp, 0)
-        self._buf_tdoa[row] = np.nan_to_num(meas["tdoa_m"][0])
-        self._buf_valid[row] = meas["valid"][0]
-        x, ok, _ = tdoa_gauss_newton(
-            self.anchors_m,
-            self._buf_init.reshape(1, -1),
-            self._buf_resp.reshape(1, -1),
-            self._buf_tdoa.reshape(1, -1),
-            self._buf_valid.reshape(1, -1),
-            self.anchors_m.mean(axis=0),
-        )
-        if ok[0]:
-            self._fix = x[0]
-            status = "ok"
-        else:
-            status = "hold"
-        # residuals of this slot's TDOAs at the fix
-        valid = meas["valid"][0]
-        rj = np.where(valid, resp, 0)
-        dist = np.linalg.norm(self._fix[None, :] - self.anchors_m, axis=1)
-        res = np.where(valid, meas["tdoa_m"][0] - (dist[rj] - dist[init]), 0.0)
-        self._since_init += 1
-        self._since_resp += 1
-        np.minimum(self._since_init, self.episode_slots, out=self._since_init)
-        np.minimum(self._since_resp, self.episode_slots, out=self._since_resp)
-        self._resp_res[rj[valid]] = res[valid]
-        self._since_resp[rj[valid]] = 0
-        if n_resp:
-            self._init_mean[init] = res[valid].mean()
-            self._init_rms[init] = np.sqrt(np.mean(res[valid] ** 2))
-        self._since_init[init] = 0
-        self._rr_count[init] += 1
+        rows = np.zeros(1, dtype=np.intp)
+        out = self._slots.step(rows, np.array([init]), resp[None, :], [self.np_random])
+        return out["obs"][0], float(out["reward"][0]), False, bool(out["truncated"][0]), self._slots.info(out, 0)
 
-        energy_mj = self.rx_power_w * duration_s * 1e3
-        self._energy_mj += energy_mj
-        self._last_duration_ms = duration_s * 1e3
-        self._time_s += duration_s
-        self.slot_index += 1
-        err = float(np.linalg.norm(self._fix - tag))
-        reward = -err - self.lam * energy_mj
-        truncated = self.slot_index >= self.episode_slots
-        info = {
+
+_FMAX = np.finfo(float).max
+
+
+def _nan_to_num(x: np.ndarray) -> np.ndarray:
+    """``np.nan_to_num(x)`` (NaN -> 0, +-inf -> +-max float) in three ufunc calls instead of ten."""
+    return np.clip(np.where(np.isnan(x), 0.0, x), -_FMAX, _FMAX)
+
+
+class _Slots:
+    """The state of ``B`` TdoaScheduling episodes and their slot step, vectorised over them.
+
+    :class:`TdoaSchedulingEnv` is ``B = 1``; :class:`uwbml.envs.vector.TdoaSchedulingVecEnv`
+    steps ``B`` tags at once.  Every per-row operation is the one the environment always did
+    on its own arrays (elementwise, or the same reduction over the same elements), so a row
+    gives what a lone environment with that generator gives, bit for bit.
+    """
+
+    def __init__(self, env: TdoaSchedulingEnv, n_rows: int):
+        self.env = env  # the configuration; its own episode is row 0 of its own _Slots
+        n, k, w = env.n_anchors, env.k, env.window_slots
+        b = int(n_rows)
+        self.e_tag = np.zeros(b)
+        self.e_anchor = np.zeros((b, n))
+        self.centre = np.zeros((b, 3))
+        self.direction = np.zeros((b, 3))
+        self.phase = np.zeros(b)
+        self.slot_index = np.zeros(b, dtype=np.int64)
+        self.time_s = np.zeros(b)
+        self.rr_count = np.zeros((b, n), dtype=np.int64)
+        self.buf_init = np.zeros((b, w, k), dtype=np.intp)
+        self.buf_resp = np.zeros((b, w, k), dtype=np.intp)
+        self.buf_tdoa = np.zeros((b, w, k))
+        self.buf_valid = np.zeros((b, w, k), dtype=bool)
+        self.fix = np.zeros((b, 3))
+        self.resp_res = np.zeros((b, n))
+        self.init_mean = np.zeros((b, n))
+        self.init_rms = np.zeros((b, n))
+        self.since_init = np.zeros((b, n))
+        self.since_resp = np.zeros((b, n))
+        self.energy_mj = np.zeros(b)
+        self.last_duration_ms = np.zeros(b)
+        self.centroid = env.anchors_m.mean(axis=0)
+        self.box = (env.anchors_m.min(axis=0), env.anchors_m.max(axis=0))
+        self.durations_s = slot_duration_s(np.arange(k + 1))  # by number of responses
+        self.fast_fix = b == 1 and scalar_tdoa_exact()
+
+    def reset_row(self, b: int, rng: np.random.Generator) -> dict:
+        """Start row ``b``'s episode from ``rng`` (the draws of the environment's ``reset``)."""
+        env, n = self.env, self.env.n_anchors
+        ppm = env.clock_ppm * 1e-6
+        self.e_tag[b] = float(rng.uniform(-ppm, ppm))
+        self.e_anchor[b] = rng.uniform(-ppm, ppm, n)
+        lo, hi = self.box
+        centre = rng.uniform(lo + [1.5, 1.5, 0.0], hi - [1.5, 1.5, 0.0])
+        centre[2] = rng.uniform(0.8, 1.2)
+        ang = rng.uniform(0, np.pi)
+        self.centre[b] = centre
+        self.direction[b] = np.array([np.cos(ang), np.sin(ang), 0.0])
+        self.phase[b] = float(rng.uniform(0, 2 * 1.4))
+        self.slot_index[b] = 0
+        self.time_s[b] = 0.0
+        self.rr_count[b] = 0
+        self.buf_init[b] = 0
+        self.buf_resp[b] = 0
+        self.buf_tdoa[b] = 0.0
+        self.buf_valid[b] = False
+        self.fix[b] = self.centroid
+        self.resp_res[b] = 0.0
+        self.init_mean[b] = 0.0
+        self.init_rms[b] = 0.0
+        self.since_init[b] = float(env.episode_slots)
+        self.since_resp[b] = float(env.episode_slots)
+        self.energy_mj[b] = 0.0
+        self.last_duration_ms[b] = 0.0
+        rows = np.array([b])
+        return {
+            "true_position_m": self.tag_position(rows, self.time_s[rows])[0],
+            "anchor_positions_m": env.anchors_m.copy(),
+        }
+
+    def tag_position(self, rows: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+        """True tag positions (R, 3) at times ``t_s`` (R,): 10 cm/s back and forth on 1.4 m."""
+        s = (self.phase[rows] + 0.1 * t_s) % 2.8
+        along = np.where(s < 1.4, s, 2.8 - s) - 0.7
+        return self.centre[rows] + along[:, None] * self.direction[rows]
+
+    def step(self, rows: np.ndarray, init: np.ndarray, resp: np.ndarray, rngs) -> dict:
+        """One slot of the rows ``rows`` (R,): initiators (R,), responders (R, K) (-1 = none)."""
+        env = self.env
+        anchors = env.anchors_m
+        n_rows, k = resp.shape
+        r_idx = np.arange(n_rows)
+        n_resp = np.count_nonzero(resp >= 0, axis=1)
+        duration_s = self.durations_s[n_resp]
+        tag = self.tag_position(rows, self.time_s[rows])
+        draws = [slot_noise_draws(g, 1, k) for g in rngs]  # each tag's own generator, in its order
+        meas = simulate_tdoa_slots(
+            anchors,
+            tag,
+            init,
+            resp,
+            tag_clock_error=self.e_tag[rows] if n_rows > 1 else float(self.e_tag[rows[0]]),
+            anchor_clock_error=self.e_anchor[rows] if n_rows > 1 else self.e_anchor[rows[0]],
+            obstructed=env.obstructed,
+            noise=env.noise,
+            delta_m=env.delta_m,
+            delta_spread_m=env.delta_spread_m,
+            cfo_correction=env.cfo_correction,
+            draws=tuple(np.concatenate(z) for z in zip(*draws, strict=True)),
+        )
+        valid, tdoa = meas["valid"], meas["tdoa_m"]
+        slot = self.slot_index[rows] % env.window_slots
+        self.buf_init[rows, slot] = init[:, None]
+        self.buf_resp[rows, slot] = np.where(resp >= 0, resp, 0)
+        self.buf_tdoa[rows, slot] = _nan_to_num(tdoa)
+        self.buf_valid[rows, slot] = valid
+        bi, br = self.buf_init[rows].reshape(n_rows, -1), self.buf_resp[rows].reshape(n_rows, -1)
+        bt, bv = self.buf_tdoa[rows].reshape(n_rows, -1), self.buf_valid[rows].reshape(n_rows, -1)
+        if self.fast_fix:
+            x = tdoa_fix_one(anchors, bi[0], br[0], bt[0], bv[0], self.centroid)
+            ok = np.array([x is not None])
+            if x is not None:
+                self.fix[rows[0]] = x
+        else:
+            x, ok, _ = tdoa_gauss_newton(anchors, bi, br, bt, bv, self.centroid)
+            self.fix[rows[ok]] = x[ok]
+        fix = self.fix[rows]
+        # residuals of this slot's TDOAs at the fix
+        rj = np.where(valid, resp, 0)
+        dist = np.linalg.norm(fix[:, None, :] - anchors, axis=2)
+        res = np.where(valid, tdoa - (dist[r_idx[:, None], rj] - dist[r_idx, init][:, None]), 0.0)
+        since_init = np.minimum(self.since_init[rows] + 1, env.episode_slots)
+        since_resp = np.minimum(self.since_resp[rows] + 1, env.episode_slots)
+        vr, vc = np.nonzero(valid)
+        resp_res = self.resp_res[rows]
+        resp_res[vr, rj[vr, vc]] = res[vr, vc]
+        since_resp[vr, rj[vr, vc]] = 0
+        init_mean, init_rms = self.init_mean[rows], self.init_rms[rows]
+        # the valid responses are a prefix of each row: per count, the mean over exactly them
+        for m in np.unique(n_resp[n_resp > 0]).tolist():
+            g = np.flatnonzero(n_resp == m)
+            init_mean[g, init[g]] = np.add.reduce(res[g, :m], axis=1) / m
+            init_rms[g, init[g]] = np.sqrt(np.add.reduce(res[g, :m] ** 2, axis=1) / m)
+        since_init[r_idx, init] = 0
+        self.resp_res[rows], self.init_mean[rows], self.init_rms[rows] = resp_res, init_mean, init_rms
+        self.since_init[rows], self.since_resp[rows] = since_init, since_resp
+        self.rr_count[rows, init] += 1
+        energy_mj = env.rx_power_w * duration_s * 1e3
+        self.energy_mj[rows] += energy_mj
+        self.last_duration_ms[rows] = duration_s * 1e3
+        self.time_s[rows] += duration_s
+        self.slot_index[rows] += 1
+        err = np.sqrt(_row_dot(fix - tag))
+        return {
+            "rows": rows,
+            "obs": self.observation(rows, dist),
+            "reward": -err - env.lam * energy_mj,
+            "truncated": self.slot_index[rows] >= env.episode_slots,
             "position_error_m": err,
             "slot_duration_ms": duration_s * 1e3,
             "energy_mj": energy_mj,
             "initiator": init,
-            "responders": resp[valid].copy(),
-            "fix_status": status,
+            "responders": resp,
+            "valid": valid,
+            "fix_ok": ok,
             "true_position_m": tag,
-            "estimate_m": self._fix.copy(),
-            "anchor_positions_m": self.anchors_m.copy(),
-            "tdoa_m": meas["tdoa_m"][0][valid],
-            "tdoa_true_m": meas["tdoa_true_m"][0][valid],
-            "obstructed": self.obstructed.copy(),
+            "estimate_m": fix,
+            "tdoa_m": tdoa,
+            "tdoa_true_m": meas["tdoa_true_m"],
         }
-        return self._obs(), float(reward), False, bool(truncated), info
 
-    def _obs(self) -> np.ndarray:
-        dist = np.linalg.norm(self._fix[None, :] - self.anchors_m, axis=1)
+    def info(self, out: dict, i: int) -> dict:
+        """The environment's ``info`` of row ``i`` of a :meth:`step` result."""
+        valid = out["valid"][i]
+        return {
+            "position_error_m": float(out["position_error_m"][i]),
+            "slot_duration_ms": float(out["slot_duration_ms"][i]),
+            "energy_mj": float(out["energy_mj"][i]),
+            "initiator": int(out["initiator"][i]),
+            "responders": out["responders"][i][valid],
+            "fix_status": "ok" if out["fix_ok"][i] else "hold",
+            "true_position_m": out["true_position_m"][i].copy(),
+            "estimate_m": out["estimate_m"][i].copy(),
+            "anchor_positions_m": self.env.anchors_m.copy(),
+            "tdoa_m": out["tdoa_m"][i][valid],
+            "tdoa_true_m": out["tdoa_true_m"][i][valid],
+            "obstructed": self.env.obstructed.copy(),
+        }
+
+    def observation(self, rows: np.ndarray, dist: np.ndarray | None = None) -> np.ndarray:
+        """Observations (R, N * 6 + 3) of the rows (``dist``: their distances to the fix, if known)."""
+        env = self.env
+        if dist is None:
+            dist = np.linalg.norm(self.fix[rows][:, None, :] - env.anchors_m, axis=2)
         per_anchor = np.stack(
             [
-                self._resp_res,
-                self._init_mean,
-                self._init_rms,
-                self._since_init,
-                self._since_resp,
+                self.resp_res[rows],
+                self.init_mean[rows],
+                self.init_rms[rows],
+                self.since_init[rows],
+                self.since_resp[rows],
                 dist,
             ],
+            axis=2,
+        )
+        glob = np.stack(
+            [self.last_duration_ms[rows], self.energy_mj[rows], (env.episode_slots - self.slot_index[rows]).astype(float)],
             axis=1,
         )
-        glob = [
-            self._last_duration_ms,
-            self._energy_mj,
-            float(self.episode_slots - self.slot_index),
-        ]
-        obs = np.concatenate([per_anchor.ravel(), glob])
-        return np.clip(np.nan_to_num(obs, nan=0.0), -OBS_BOUND, OBS_BOUND).astype(np.float32)
+        obs = np.concatenate([per_anchor.reshape(len(rows), -1), glob], axis=1)
+        # nan_to_num(nan=0) then clip: +-inf went to +-max float, then to the bound
+        return np.clip(np.where(np.isnan(obs), 0.0, obs), -OBS_BOUND, OBS_BOUND).astype(np.float32)

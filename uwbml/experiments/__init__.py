@@ -36,6 +36,7 @@ EXPERIMENTS: dict[str, str] = {
     "p4_cir_ceiling": "uwbml.experiments.p4_cir_ceiling",
     "p4_self_learning": "uwbml.experiments.p4_self_learning",
     "policy_selection": "uwbml.experiments.policy_selection",
+    "ppo_anchor_policy": "uwbml.experiments.ppo_anchor_policy",
     "tdoa_table6": "uwbml.experiments.tdoa_table6",
     "train_anchor_policy": "uwbml.experiments.train_anchor_policy",
 }

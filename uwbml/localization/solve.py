@@ -29,6 +29,7 @@ convergence, so the presets keep them apart (docs/design/localization_engine.md)
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,8 +46,11 @@ __all__ = [
     "P4Settings",
     "RangeResiduals",
     "TdoaResiduals",
+    "scalar_tdoa_exact",
     "solve",
     "solve_ranges_one",
+    "solve_ranges_rows",
+    "tdoa_fix_one",
 ]
 
 
@@ -354,6 +358,41 @@ def solve(
     return Iterates(x, iterations, converged, singular, cost)
 
 
+# ---------------------------------------------------------------- one-epoch fast paths
+# The environments localise one epoch (one TDOA slot) per step, where the batched core's fixed
+# overhead dominates.  The fast paths below do the floating-point operations of the code they
+# stand for in the same order: the same numpy / BLAS / LAPACK calls where those decide the
+# rounding (matmul and the LU solve: OpenBLAS accumulates with fused multiply-adds, which plain
+# Python cannot reproduce), plain IEEE scalar arithmetic where numpy's elementwise ufuncs did it
+# (+, -, *, /, sqrt are correctly rounded either way).  Results are bit-identical; only the
+# Python and dispatch overhead goes (tests/test_solve.py, tests/test_env_legacy.py).
+
+try:  # the gufuncs behind numpy.linalg.solve / det without their per-call wrapper (5 of 7 us)
+    from numpy.linalg import _umath_linalg
+
+    _solve1, _det = _umath_linalg.solve1, _umath_linalg.det
+except (ImportError, AttributeError):  # pragma: no cover - a numpy without them: the public API
+    def _solve1(a, b):
+        return np.linalg.solve(a, b[..., None])[..., 0]
+
+    _det = np.linalg.det
+
+
+def _solve_nan(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x = b`` (stacked), NaN rows where ``a`` is singular (numpy.linalg.solve raises instead)."""
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        try:
+            return _solve1(a, b)
+        except np.linalg.LinAlgError:  # pragma: no cover - the public-API fallback: row by row
+            out = np.full(b.shape, np.nan)
+            for i in range(len(a)):
+                try:
+                    out[i] = np.linalg.solve(a[i], b[i])
+                except np.linalg.LinAlgError:
+                    pass
+            return out
+
+
 def solve_ranges_one(anchors, ranges, x_r, *, settings: P4Settings = P4, degenerate_rtol: float = 1e-9):
     """One epoch of P4's solver on the ranges it uses (the fast path of :func:`solve`).
 
@@ -362,6 +401,7 @@ def solve_ranges_one(anchors, ranges, x_r, *, settings: P4Settings = P4, degener
     (``too_few_anchors`` / ``nan_range`` are the caller's: it knows the mask).  For the one
     row of an environment step the batched path's fixed overhead dominates, so the same
     steps are done without a batch axis; tests check both agree to 1e-9 m.
+    :func:`solve_ranges_rows` runs it on many epochs at once, row for row bit-identical.
 
     Parameters
     ----------
@@ -379,16 +419,17 @@ def solve_ranges_one(anchors, ranges, x_r, *, settings: P4Settings = P4, degener
         ``ok``, ``degenerate`` or ``not_converged``.
     """
     a, d = anchors, ranges
-    dim = a.shape[1]
-    cen = a.mean(axis=0)
+    n, dim = a.shape
+    cen = np.add.reduce(a, axis=0) / n  # a.mean(axis=0): the same sum, divided by the count
     ac = a - cen
     scatter = ac.T @ ac
-    scale = (np.trace(scatter) / dim) ** dim  # normalised_det without the batch machinery
-    if scale <= 0 or np.linalg.det(scatter) / scale <= degenerate_rtol:
+    scale = (scatter.trace() / dim) ** dim  # normalised_det without the batch machinery
+    if scale <= 0 or _det(scatter) / scale <= degenerate_rtol:
         return None, "degenerate"
     beta = np.einsum("ij,ij->i", ac, ac) - d * d
-    x = np.linalg.solve(scatter, 0.5 * ((beta - beta.mean()) @ ac)) + cen
-    if not np.all(np.isfinite(x)):
+    # nonsingular here (its LU, the one det just used, has no zero pivot): the gufunc never fails
+    x = _solve1(scatter, 0.5 * ((beta - np.add.reduce(beta) / n) @ ac)) + cen
+    if not all(map(math.isfinite, x.tolist())):
         x = np.array(x_r, dtype=float)
     c2 = settings.c**2
     eye = c2 * np.eye(dim)
@@ -397,13 +438,339 @@ def solve_ranges_one(anchors, ranges, x_r, *, settings: P4Settings = P4, degener
         diff = x - a
         dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
         u = diff / np.where(dist > 0, dist, 1.0)[:, None]
-        try:
-            step = np.linalg.solve(u.T @ u + eye, u.T @ (d - dist) - c2 * (x - x_r))
-        except np.linalg.LinAlgError:  # c = 0 and the directions span less than D
-            return None, "degenerate"
-        if not np.all(np.isfinite(step)):
+        ut = u.T
+        if c2 > 0:  # u^T u + c^2 I is positive definite: LU never meets a zero pivot
+            step = _solve1(ut @ u + eye, ut @ (d - dist) - c2 * (x - x_r))
+        else:
+            try:
+                step = np.linalg.solve(ut @ u + eye, ut @ (d - dist) - c2 * (x - x_r))
+            except np.linalg.LinAlgError:  # c = 0 and the directions span less than D
+                return None, "degenerate"
+        if not all(map(math.isfinite, step.tolist())):
             return None, "degenerate"
         x = x + step
         if step @ step < tol2:
             return x, "ok"
     return x, "not_converged"
+
+
+_RANGE_STATUS = np.array(["", "ok", "degenerate", "not_converged"])
+
+
+def solve_ranges_rows(anchors, ranges, used, x_r, *, settings: P4Settings = P4, degenerate_rtol: float = 1e-9):
+    """:func:`solve_ranges_one` on many epochs at once, each row bit-identical to it.
+
+    Rows are grouped by their number of used anchors (a loop over at most N group sizes); a
+    group runs the steps of :func:`solve_ranges_one` on stacked arrays, whose matmul and LU
+    call the same BLAS / LAPACK kernels per matrix as the unstacked calls.
+
+    Parameters
+    ----------
+    anchors : ndarray of shape (B, N, D)
+        Anchor positions of each row, m.
+    ranges : ndarray of shape (B, N)
+        Ranges, m (read where ``used``; must be finite there).
+    used : ndarray of bool, shape (B, N)
+        The anchors each row localises with, in index order (``anchors[b][used[b]]``).
+    x_r : ndarray of shape (B, D)
+        The prior's centre of each row.
+
+    Returns
+    -------
+    x : ndarray of shape (B, D)
+        The fix; NaN where none (``degenerate``, or fewer than D + 1 anchors).
+    status : ndarray of str, shape (B,)
+        ``ok``, ``degenerate``, ``not_converged``, or ``""`` for rows with fewer than
+        D + 1 used anchors (their status is the caller's: ``too_few_anchors`` / ``nan_range``).
+    """
+    n_rows, _, dim = anchors.shape
+    x_out = np.full((n_rows, dim), np.nan)
+    code = np.zeros(n_rows, dtype=np.intp)
+    counts = np.count_nonzero(used, axis=1)
+    for n in np.unique(counts[counts >= dim + 1]).tolist():
+        rows = np.flatnonzero(counts == n)
+        sel = used[rows]
+        a = anchors[rows][sel].reshape(len(rows), n, dim)
+        d = ranges[rows][sel].reshape(len(rows), n)
+        x_out[rows], code[rows] = _ranges_group(a, d, x_r[rows], settings, degenerate_rtol)
+    return x_out, _RANGE_STATUS[code]
+
+
+def _ranges_group(a, d, x_r, settings: P4Settings, degenerate_rtol: float):
+    """:func:`solve_ranges_one` on G rows of the same anchor count: a (G, n, D), d (G, n), x_r (G, D)."""
+    g, n, dim = a.shape
+    cen = np.add.reduce(a, axis=1) / n
+    ac = a - cen[:, None, :]
+    scatter = ac.transpose(0, 2, 1) @ ac
+    scale = (np.trace(scatter, axis1=1, axis2=2) / dim) ** dim
+    with np.errstate(divide="ignore", invalid="ignore"):
+        degenerate = (scale <= 0) | (_det(scatter) / scale <= degenerate_rtol)
+    x = np.full((g, dim), np.nan)
+    code = np.full(g, 2, dtype=np.intp)  # degenerate
+    rows = np.flatnonzero(~degenerate)
+    if rows.size == 0:
+        return x, code
+    a, d, x_r, ac, cen = a[rows], d[rows], x_r[rows], ac[rows], cen[rows]
+    beta = np.einsum("gij,gij->gi", ac, ac) - d * d
+    rhs = 0.5 * ((beta - (np.add.reduce(beta, axis=1) / n)[:, None])[:, None, :] @ ac)[:, 0]
+    xs = _solve1(scatter[rows], rhs) + cen
+    bad = ~np.isfinite(xs).all(axis=1)
+    xs[bad] = x_r[bad]
+    c2 = settings.c**2
+    eye = c2 * np.eye(dim)
+    tol2 = settings.tol_m**2
+    sub = np.full(len(rows), 3, dtype=np.intp)  # not_converged unless it stops earlier
+    active = np.arange(len(rows))
+    for _ in range(settings.max_iter):
+        if active.size == 0:
+            break
+        xa = xs[active]
+        diff = xa[:, None, :] - a[active]
+        dist = np.sqrt(np.einsum("gij,gij->gi", diff, diff))
+        u = diff / np.where(dist > 0, dist, 1.0)[..., None]
+        ut = u.transpose(0, 2, 1)
+        rhs = (ut @ (d[active] - dist)[..., None])[..., 0] - c2 * (xa - x_r[active])
+        step = _solve1(ut @ u + eye, rhs) if c2 > 0 else _solve_nan(ut @ u + eye, rhs)
+        finite = np.isfinite(step).all(axis=1)
+        sub[active[~finite]] = 2
+        moved = active[finite]
+        step = step[finite]
+        xs[moved] = xa[finite] + step
+        done = _row_dot(step) < tol2
+        sub[moved[done]] = 1
+        active = moved[~done]
+    keep = sub != 2
+    x[rows[keep]] = xs[keep]
+    code[rows] = sub
+    return x, code
+
+
+def _row_dot(v: np.ndarray) -> np.ndarray:
+    """``v[i] @ v[i]`` of every row, by the dot kernel the 1-D ``@`` uses (numpy >= 2: vecdot)."""
+    if hasattr(np, "vecdot"):
+        return np.vecdot(v, v)
+    return np.array([r @ r for r in v])  # pragma: no cover - numpy 1.x
+
+
+# ------------------------------------------------------------------ TDOA, one slot
+_FLOOR_M = 1e-9  # TdoaResiduals' distance floor
+
+
+def _sum_contig(q: list[float]) -> float:
+    """``einsum("bm,bm->b")`` of one row as numpy's contiguous sum-of-products kernel rounds it.
+
+    numpy (einsum_sumprod.c.src, baseline x86-64 build: two float64 lanes, no FMA) accumulates
+    blocks of eight products lane-wise from the last vector of the block to the first, then
+    the tail two by two (the missing lane zero), and adds the lanes; ``q`` are the products.
+    """
+    l0 = l1 = 0.0
+    m, i = len(q), 0
+    while m - i >= 8:
+        l0 = q[i] + (q[i + 2] + (q[i + 4] + (q[i + 6] + l0)))
+        l1 = q[i + 1] + (q[i + 3] + (q[i + 5] + (q[i + 7] + l1)))
+        i += 8
+    while i < m:
+        l0 = q[i] + l0
+        l1 = (q[i + 1] if i + 1 < m else 0.0) + l1
+        i += 2
+    return 0.0 + (l0 + l1)
+
+
+_KERNELS_OK: bool | None = None
+
+
+def scalar_tdoa_exact() -> bool:
+    """Whether this numpy rounds its reductions the way :func:`tdoa_fix_one` replays them.
+
+    Checked once on random data: the contiguous einsum kernel (:func:`_sum_contig`), the strided
+    ones (in order), the 3-vector norm, the trace and ``x ** 3``.  Where a build differs (other
+    SIMD widths, fused multiply-adds), callers use :func:`uwbml.localization.tdoa.tdoa_gauss_newton`.
+    """
+    global _KERNELS_OK
+    if _KERNELS_OK is None:
+        _KERNELS_OK = _check_kernels()
+    return _KERNELS_OK
+
+
+def _check_kernels() -> bool:
+    rng = np.random.default_rng(20261218)
+    for m in range(1, 26):
+        p = rng.standard_normal((1, m, 3)) * rng.uniform(0.1, 10.0)
+        p2 = rng.standard_normal((1, m, 3))
+        q = rng.standard_normal((1, m)) * rng.uniform(0.1, 10.0)
+        q2 = rng.standard_normal((1, m))
+        pl, p2l, ql, q2l = p[0].tolist(), p2[0].tolist(), q[0].tolist(), q2[0].tolist()
+        if float(np.einsum("bm,bm->b", q, q2)[0]) != _sum_contig([v * w for v, w in zip(ql, q2l, strict=True)]):
+            return False
+        h = np.einsum("bmi,bmj->bij", p, p2)[0]
+        g = np.einsum("bmd,bm->bd", p, q)[0]
+        for i in range(3):
+            if float(g[i]) != _seq([r[i] * v for r, v in zip(pl, ql, strict=True)]):
+                return False
+            for j in range(3):
+                if float(h[i, j]) != _seq([r[i] * r2[j] for r, r2 in zip(pl, p2l, strict=True)]):
+                    return False
+        nrm = np.linalg.norm(p, axis=-1)[0].tolist()
+        if nrm != [math.sqrt((r[0] * r[0] + r[1] * r[1]) + r[2] * r[2]) for r in pl]:
+            return False
+        mat = rng.standard_normal((1, 3, 3))
+        adj = mat[0].tolist()
+        rhs = rng.standard_normal((1, 3))
+        e = np.einsum("bij,bj->bi", mat, rhs)[0].tolist()
+        rl = rhs[0].tolist()
+        if e != [0.0 + ((r[0] * rl[0] + r[2] * rl[2]) + r[1] * rl[1]) for r in adj]:
+            return False
+        if float(np.trace(mat, axis1=-2, axis2=-1)[0]) != (adj[0][0] + adj[1][1]) + adj[2][2]:
+            return False
+        t = np.abs(rng.standard_normal(4)) * 10.0 ** rng.integers(-3, 4, 4)
+        if (t**3).tolist() != [v**3 for v in t.tolist()]:
+            return False
+    return True
+
+
+def _seq(terms: list[float]) -> float:
+    s = 0.0
+    for v in terms:
+        s = s + v
+    return s
+
+
+def tdoa_fix_one(
+    anchors_m: np.ndarray,
+    initiators: np.ndarray,
+    responders: np.ndarray,
+    tdoa_m: np.ndarray,
+    valid: np.ndarray,
+    x0: np.ndarray,
+    *,
+    n_iter: int = 15,
+    damping: float = 1e-3,
+    margin_m: float | None = 2.0,
+) -> np.ndarray | None:
+    """One row of :func:`uwbml.localization.tdoa.tdoa_gauss_newton` (P6 eq. 14) in scalar arithmetic.
+
+    The P6 Levenberg iteration (:data:`P6_LM`, ``n_iter`` fixed steps) of :func:`solve` on
+    :class:`TdoaResiduals`, replayed operation by operation on Python floats: the row's
+    result bit for bit, about 20 times faster than the batched core on one row.  Valid only
+    where :func:`scalar_tdoa_exact` is True (the caller checks).
+
+    Parameters
+    ----------
+    anchors_m : ndarray of shape (N, 3)
+    initiators, responders : ndarray of int, shape (M,)
+        Reference and responder anchor of each equation.
+    tdoa_m : ndarray of shape (M,)
+        Measured distance differences, m.
+    valid : ndarray of bool, shape (M,)
+    x0 : ndarray of shape (3,)
+        Start point.
+
+    Returns
+    -------
+    ndarray of shape (3,) or None
+        The fix, or None where ``tdoa_gauss_newton`` says not ``ok`` (fewer than 3 equations
+        or 4 anchors, not finite, or more than ``margin_m`` outside the anchors' box).
+    """
+    valid = np.asarray(valid, dtype=bool) & np.isfinite(tdoa_m)
+    ii = np.where(valid, initiators, 0).tolist()
+    jj = np.where(valid, responders, 0).tolist()
+    dd = np.where(valid, tdoa_m, 0.0).tolist()
+    ww = valid.astype(float).tolist()
+    anchors = anchors_m.tolist()
+    nodes = sorted(set(ii) | set(jj))
+    n_nodes = len(anchors)
+    lm = P6_LM
+    down, up, floor_s = lm.down, lm.up, lm.floor
+    unit_w = all(w == 1.0 for w in ww)  # every equation used: w * v is v exactly, skip it
+    eqs = list(zip(ii, jj, dd, ww, strict=True))
+
+    def normal(x0_, x1_, x2_):
+        # TdoaResiduals.evaluate: per anchor the offset, its floored norm and the unit vector
+        rr, u0, u1, u2 = [0.0] * n_nodes, [0.0] * n_nodes, [0.0] * n_nodes, [0.0] * n_nodes
+        for a in nodes:
+            p = anchors[a]
+            v0, v1, v2 = x0_ - p[0], x1_ - p[1], x2_ - p[2]
+            r = math.sqrt((v0 * v0 + v1 * v1) + v2 * v2)
+            if r < _FLOOR_M:
+                r = _FLOOR_M
+            rr[a], u0[a], u1[a], u2[a] = r, v0 / r, v1 / r, v2 / r
+        # _normal: einsum("bmi,bmj->bij"), einsum("bmd,bm->bd") (in m order), einsum("bm,bm->b")
+        h00 = h01 = h02 = h11 = h12 = h22 = g0 = g1 = g2 = 0.0
+        q = []
+        if unit_w:
+            for i, j, d, _ in eqs:
+                res = d - (rr[j] - rr[i])
+                j0, j1, j2 = u0[j] - u0[i], u1[j] - u1[i], u2[j] - u2[i]
+                h00 += j0 * j0
+                h01 += j0 * j1
+                h02 += j0 * j2
+                h11 += j1 * j1
+                h12 += j1 * j2
+                h22 += j2 * j2
+                g0 += j0 * res
+                g1 += j1 * res
+                g2 += j2 * res
+                q.append(res * res)
+        else:
+            for i, j, d, w in eqs:
+                res = d - (rr[j] - rr[i])
+                j0, j1, j2 = u0[j] - u0[i], u1[j] - u1[i], u2[j] - u2[i]
+                w0, w1, w2 = w * j0, w * j1, w * j2
+                h00 += w0 * j0
+                h01 += w0 * j1
+                h02 += w0 * j2
+                h11 += w1 * j1
+                h12 += w1 * j2
+                h22 += w2 * j2
+                g0 += w0 * res
+                g1 += w1 * res
+                g2 += w2 * res
+                q.append((w * res) * res)
+        return (h00, h01, h02, h11, h12, h22), (g0, g1, g2), _sum_contig(q)
+
+    x = [float(v) for v in np.broadcast_to(np.asarray(x0, dtype=float), (3,)).tolist()]
+    hess, grad, cost = normal(*x)
+    mu = float(damping)
+    for _ in range(int(n_iter)):
+        h00, h01, h02, h11, h12, h22 = hess
+        # solve(): s = (trace(h) / D + floor) I, then sym_solve(h + mu s, grad)
+        t = ((h00 + h11) + h22) / 3 + floor_s
+        off = mu * (t * 0.0)
+        a, b, c = h00 + mu * t, h01 + off, h02 + off
+        e, f, i = h11 + mu * t, h12 + off, h22 + mu * t
+        c00 = e * i - f * f
+        c01 = c * f - b * i
+        c02 = b * f - c * e
+        c11 = a * i - c * c
+        c12 = b * c - a * f
+        c22 = a * e - b * b
+        det = a * c00 + b * c01 + c * c02
+        scale = (((a + e) + i) / 3) ** 3
+        ok = (det / scale if scale > 0 else 0.0) > 1e-12  # normalised_det > rtol
+        if ok:
+            r0, r1, r2 = grad
+            step = (
+                (0.0 + ((c00 * r0 + c02 * r2) + c01 * r1)) / det,
+                (0.0 + ((c01 * r0 + c12 * r2) + c11 * r1)) / det,
+                (0.0 + ((c02 * r0 + c22 * r2) + c12 * r1)) / det,
+            )
+        else:
+            step = (0.0, 0.0, 0.0)
+        cand = [x[0] + step[0], x[1] + step[1], x[2] + step[2]]
+        h_c, g_c, cost_c = normal(*cand)
+        if ok and cost_c <= cost:
+            x, hess, grad, cost = cand, h_c, g_c, cost_c
+            mu = mu * down
+        else:
+            mu = mu * up
+    # tdoa_gauss_newton's acceptance
+    n_eq = int(np.count_nonzero(valid))
+    used = set(np.asarray(initiators)[valid].tolist()) | set(np.asarray(responders)[valid].tolist())
+    if n_eq < 3 or len(used) < 4 or not all(map(math.isfinite, x)):
+        return None
+    if margin_m is not None:
+        lo = anchors_m.min(axis=0) - margin_m
+        hi = anchors_m.max(axis=0) + margin_m
+        if not all(lo_ <= v <= hi_ for lo_, v, hi_ in zip(lo.tolist(), x, hi.tolist(), strict=True)):
+            return None
+    return np.array(x)

@@ -9,7 +9,8 @@ Pure functions, vectorised over slots and responses (moved here from
   TDOA error per response index has P6 Table 2's mean and sigma (9.0 cm first,
   13.5 cm ninth).
 * :func:`simulate_tdoa_slots` -- clocks (P6 eqs. 9-11), CFO correction (eq. 12),
-  TDOA (eq. 8), NLOS excess delay on obstructed tag links.
+  TDOA (eq. 8), NLOS excess delay on obstructed tag links; slots of several tags at once
+  with per-slot clocks and :func:`slot_noise_draws` made from each tag's own generator.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ __all__ = [
     "reply_delay_s",
     "simulate_tdoa_slots",
     "slot_duration_s",
+    "slot_noise_draws",
     "table2_noise_model",
 ]
 
@@ -177,13 +179,32 @@ def default_anchor_layout(n_anchors: int = 10) -> np.ndarray:
     return layout[: int(n_anchors)].copy()
 
 
+def slot_noise_draws(rng: np.random.Generator, n_slots: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The standardised random draws of ``n_slots`` slots of ``k`` responses, in :func:`simulate_tdoa_slots`' order.
+
+    Returns
+    -------
+    z_timestamp : ndarray (n_slots, k + 1)
+        Standard normal, the RX timestamp noise of the request (column 0) and each response.
+    z_cfo : ndarray (n_slots, k)
+        Standard normal, the CFO estimation error of each response.
+    z_excess : ndarray (n_slots, k + 1)
+        Standard exponential, the NLOS excess path of each link (used where obstructed).
+    """
+    return (
+        rng.standard_normal((n_slots, k + 1)),
+        rng.standard_normal((n_slots, k)),
+        rng.exponential(1.0, (n_slots, k + 1)),
+    )
+
+
 def simulate_tdoa_slots(
     anchors_m: np.ndarray,
     tag_m: np.ndarray,
     initiators: np.ndarray,
     responders: np.ndarray,
     *,
-    tag_clock_error: float,
+    tag_clock_error,
     anchor_clock_error: np.ndarray,
     obstructed: np.ndarray,
     noise: TdoaNoiseModel,
@@ -191,6 +212,7 @@ def simulate_tdoa_slots(
     delta_spread_m: float,
     cfo_correction: bool = True,
     rng: RNGLike = None,
+    draws: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> dict[str, np.ndarray]:
     """Simulate the tag's TDOA measurements of ``S`` slots, vectorised.
 
@@ -219,14 +241,20 @@ def simulate_tdoa_slots(
     initiators : ndarray of int (S,)
     responders : ndarray of int (S, K)
         Responder order; ``-1`` pads unused subslots.
-    tag_clock_error, anchor_clock_error : float, ndarray (N,)
-        Additive clock errors ``e_T``, ``e_j`` (dimensionless, 20e-6 = 20 ppm).
+    tag_clock_error : float or ndarray (S,)
+        Additive clock error ``e_T`` of the tag (dimensionless, 20e-6 = 20 ppm); one per
+        slot where the slots belong to different tags (the batched environment).
+    anchor_clock_error : ndarray (N,) or (S, N)
+        Additive clock errors ``e_j`` of the anchors, shared or per slot.
     obstructed : ndarray of bool (N,)
         Anchors whose link to the tag is obstructed.
     noise : TdoaNoiseModel
     delta_m, delta_spread_m : float
     cfo_correction : bool
     rng : Generator, int or None
+    draws : tuple of three ndarrays, optional
+        :func:`slot_noise_draws` already made (then ``rng`` is not used): slots of several
+        tags, each drawn from its own generator, simulated at once.
 
     Returns
     -------
@@ -234,7 +262,6 @@ def simulate_tdoa_slots(
     padding), ``tdoa_true_m`` (S, K), ``valid`` (S, K) bool, ``nlos_delta_m`` (S, K+1)
     excess path of the request (column 0) and each response.
     """
-    rng = as_generator(rng)
     anchors_m = np.asarray(anchors_m, dtype=float)
     tag_m = np.atleast_2d(np.asarray(tag_m, dtype=float))
     init = np.asarray(initiators, dtype=np.intp)
@@ -249,15 +276,18 @@ def simulate_tdoa_slots(
     d_ij = np.linalg.norm(anchors_m[init][:, None, :] - anchors_m[rj], axis=-1)  # (S, K)
 
     # random draws, fixed order and shape whatever the obstruction (see docstring)
-    n_ts = rng.standard_normal((n_slots, k + 1)) * noise.timestamp_sigma_m
-    eps = noise.cfo_error_mean + noise.cfo_error_sigma * rng.standard_normal((n_slots, k))
-    excess = delta_m + rng.exponential(1.0, (n_slots, k + 1)) * delta_spread_m
+    z_ts, z_cfo, z_exc = slot_noise_draws(as_generator(rng), n_slots, k) if draws is None else draws
+    n_ts = z_ts * noise.timestamp_sigma_m
+    eps = noise.cfo_error_mean + noise.cfo_error_sigma * z_cfo
+    excess = delta_m + z_exc * delta_spread_m
     obstructed = np.asarray(obstructed, dtype=bool)
     nodes = np.concatenate([init[:, None], rj], axis=1)
     nlos = np.where(obstructed[nodes], excess, 0.0)
 
-    e_t = float(tag_clock_error)
-    e_j = np.asarray(anchor_clock_error, dtype=float)[rj]
+    e_t = np.asarray(tag_clock_error, dtype=float)
+    e_t = float(e_t) if e_t.ndim == 0 else e_t[:, None]
+    clocks = np.asarray(anchor_clock_error, dtype=float)
+    e_j = clocks[rj] if clocks.ndim == 1 else clocks[rows, rj]
     d_k = reply_delay_s(np.arange(1, k + 1))[None, :]  # programmed, responder clock
     true_wait = d_k / (1.0 - e_j)  # eq. (10)
     t_i = (d_ti + nlos[:, 0] + n_ts[:, 0]) / C_M_S
