@@ -88,6 +88,7 @@ from .cir_windows import (
     row_label,
     toa_window,
 )
+from .link_budget import link_loss_columns, los_link_budget
 
 __all__ = [
     "REPRESENTATIONS",
@@ -617,15 +618,13 @@ class AgnosticLinkFeatures(Representation):
         cal = frame[use]
         f = self._base.transform(cal)
         names = list(AGNOSTIC_FEATURES)
-        pl = 20.0 * np.log10(d_true[use])
         err = pd.to_numeric(cal["measured_distance_m"], errors="coerce").to_numpy(dtype=float) - d_true[use]
         dev = cal["device"].astype(str).to_numpy()
+        budget = los_link_budget(f[:, names.index("fp_snr_db")], f[:, names.index("peak_snr_db")], d_true[use], dev)
         out = {}
-        for d in sorted(set(dev)):
+        for d, b in budget.items():
             m = dev == d
-            out[d] = {"fp_db": float(np.median(f[m, names.index("fp_snr_db")] + pl[m])),
-                      "peak_db": float(np.median(f[m, names.index("peak_snr_db")] + pl[m])),
-                      "offset_m": float(np.nanmedian(err[m])), "n_rows": int(m.sum())}
+            out[d] = {"fp_db": b["fp"], "peak_db": b["peak"], "offset_m": float(np.nanmedian(err[m])), "n_rows": int(m.sum())}
         return out
 
     def fit(self, frame: pd.DataFrame, y=None, *, calibration_frame: pd.DataFrame | None = None) -> AgnosticLinkFeatures:  # noqa: ARG002
@@ -671,12 +670,11 @@ class AgnosticLinkFeatures(Representation):
         f = self._base._transform(frame, cir_blocks)  # validates the CIR columns and device names first
         dev = self._require(frame)
         names = list(AGNOSTIC_FEATURES)
-        d = np.maximum(pd.to_numeric(frame["measured_distance_m"], errors="coerce").to_numpy(dtype=float), 0.1)
-        pl = 20.0 * np.log10(d)
+        d = pd.to_numeric(frame["measured_distance_m"], errors="coerce").to_numpy(dtype=float)
         b_fp = np.array([self.calibration_[x]["fp_db"] for x in dev])
         b_pk = np.array([self.calibration_[x]["peak_db"] for x in dev])
         keep = [i for i, n in enumerate(names) if n not in LINK_DROPPED_FEATURES]
-        extra = np.c_[d, b_fp - (f[:, names.index("fp_snr_db")] + pl), b_pk - (f[:, names.index("peak_snr_db")] + pl)]
+        extra = link_loss_columns(f[:, names.index("fp_snr_db")], f[:, names.index("peak_snr_db")], d, b_fp, b_pk)
         out = np.hstack([f[:, keep], extra]).astype(np.float32)
         return np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0)
 
