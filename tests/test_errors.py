@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import uwbml
-from uwbml.errors import InvalidValueError, UwbmlError
+from uwbml.errors import InvalidTypeError, InvalidValueError, UwbmlError
 
 SRC = Path(uwbml.__file__).parent
 
@@ -22,6 +22,12 @@ def test_no_plain_value_error_is_raised_in_the_package():
     plain = [f"{p.relative_to(SRC.parent)}:{i}" for p in SRC.rglob("*.py") for i, line in enumerate(p.read_text().splitlines(), 1)
              if re.search(r"\braise ValueError\(", line)]
     assert plain == [], f"raise InvalidValueError (uwbml.errors) instead: {plain[:10]}"
+
+
+def test_no_plain_type_error_is_raised_in_the_package():
+    plain = [f"{p.relative_to(SRC.parent)}:{i}" for p in SRC.rglob("*.py") for i, line in enumerate(p.read_text().splitlines(), 1)
+             if re.search(r"\braise TypeError\(", line)]
+    assert plain == [], f"raise InvalidTypeError (uwbml.errors) instead: {plain[:10]}"
 
 
 def test_every_package_exception_derives_from_uwbml_error():
@@ -41,3 +47,14 @@ def test_a_bad_argument_is_both_a_value_error_and_a_uwbml_error():
     with pytest.raises(InvalidValueError, match=r"ranges must have shape \(B, N\)") as info:
         localize(np.zeros((4, 2)), np.zeros(4))
     assert isinstance(info.value, ValueError) and isinstance(info.value, UwbmlError)
+
+
+def test_a_wrong_type_is_both_a_type_error_and_a_uwbml_error():
+    from uwbml.features.cir_shape import cir_level_features
+    from uwbml.rng import as_generator
+
+    with pytest.raises(InvalidTypeError, match="must be a pandas DataFrame.*got list") as info:
+        cir_level_features([[1.0, 2.0]])
+    assert isinstance(info.value, TypeError) and isinstance(info.value, UwbmlError)
+    with pytest.raises(InvalidTypeError, match="str"):
+        as_generator("seven")

@@ -11,6 +11,7 @@ from __future__ import annotations
 __all__ = [
     "UwbmlError",
     "InvalidValueError",
+    "InvalidTypeError",
     "ConfigError",
     "UnknownDeviceError",
     "SchemaError",
@@ -31,6 +32,13 @@ class InvalidValueError(UwbmlError, ValueError):
 
     The message names the argument and what was expected.  (Files, tables and configs
     have their own subclasses below; this is the rest.)
+    """
+
+
+class InvalidTypeError(UwbmlError, TypeError):
+    """An argument of the wrong type (a list where a DataFrame is needed, a float seed).
+
+    The message names the argument, the type expected and the type given.
     """
 
 

@@ -17,7 +17,7 @@ import os
 
 import numpy as np
 
-from .errors import InvalidValueError
+from .errors import InvalidTypeError, InvalidValueError
 
 __all__ = ["NOISE_BACKENDS", "RNGLike", "as_generator", "child_seed", "gaussian_fill", "noise_backend"]
 
@@ -41,7 +41,7 @@ def as_generator(rng: RNGLike = None) -> np.random.Generator:
         return rng
     if rng is None or isinstance(rng, (int, np.integer, np.random.SeedSequence)):
         return np.random.default_rng(rng)
-    raise TypeError(
+    raise InvalidTypeError(
         f"rng must be a numpy Generator, an int seed, a SeedSequence or None; got {type(rng).__name__}"
     )
 
@@ -104,7 +104,7 @@ def gaussian_fill(out: np.ndarray, std: float, rng: np.random.Generator, backend
         None: :func:`noise_backend`.
     """
     if out.dtype not in (np.float32, np.float64) or not out.flags.c_contiguous or not out.flags.writeable:
-        raise TypeError(
+        raise InvalidTypeError(
             f"gaussian_fill needs a writeable C-contiguous float32/float64 array, got {out.dtype} "
             f"(c_contiguous={out.flags.c_contiguous}, writeable={out.flags.writeable})"
         )

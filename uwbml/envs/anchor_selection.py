@@ -111,7 +111,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..devices import DeviceProfile, get_device
-from ..errors import InvalidValueError
+from ..errors import InvalidTypeError, InvalidValueError
 from ..features.nlos_proxy import nlos_proxy
 from ..localization import DEGENERATE_RTOL, localize
 from ..localization.solve import P4, _row_dot, solve_ranges_one, solve_ranges_rows
@@ -314,7 +314,7 @@ class AnchorSelectionEnv(gym.Env):
                     "predictor needs CIRs: use mode='cir' with a predictor (empirical mode uses the NLOS proxy)"
                 )
             if not hasattr(predictor, "correct"):
-                raise TypeError(f"predictor must be a uwbml Predictor (with .correct), got {type(predictor).__name__}")
+                raise InvalidTypeError(f"predictor must be a uwbml Predictor (with .correct), got {type(predictor).__name__}")
         self.predictor = predictor
         if energy_budget_mj is not None and not (np.isfinite(energy_budget_mj) and energy_budget_mj > 0):
             raise InvalidValueError(f"energy_budget_mj must be None or a positive number of mJ, got {energy_budget_mj!r}")

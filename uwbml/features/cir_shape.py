@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ..errors import InvalidValueError
+from ..errors import InvalidTypeError, InvalidValueError
 from .cir import significant_peaks
 from .cir_receiver import CIR_RECEIVER_FEATURES, SATURATION_LEVEL, receiver_features
 
@@ -48,7 +48,7 @@ _BLOCK_ROWS = 1024
 # ---------------------------------------------------------------------------
 def check_cir_frame(frame: pd.DataFrame) -> None:
     if not isinstance(frame, pd.DataFrame):
-        raise TypeError(f"frame must be a pandas DataFrame of data-contract rows; got {type(frame).__name__}")
+        raise InvalidTypeError(f"frame must be a pandas DataFrame of data-contract rows; got {type(frame).__name__}")
     missing = [c for c in _CIR_COLUMNS if c not in frame.columns]
     if missing:
         raise InvalidValueError(

@@ -21,7 +21,7 @@ import pandas as pd
 from scipy.ndimage import gaussian_filter1d
 
 from ..devices import get_device, list_devices
-from ..errors import DataValidationError, InvalidValueError, UnknownDeviceError
+from ..errors import DataValidationError, InvalidTypeError, InvalidValueError, UnknownDeviceError
 from . import cir_kernels as _k
 from .cir_kernels import Scratch
 
@@ -60,7 +60,7 @@ def row_label(frame: pd.DataFrame, pos: int) -> str:
 
 def check_cir_frame(frame: pd.DataFrame) -> None:
     if not isinstance(frame, pd.DataFrame):
-        raise TypeError(f"frame must be a pandas DataFrame of data-contract rows; got {type(frame).__name__}")
+        raise InvalidTypeError(f"frame must be a pandas DataFrame of data-contract rows; got {type(frame).__name__}")
     missing = [c for c in REQUIRED_CIR_COLUMNS if c not in frame.columns]
     if missing:
         raise DataValidationError(

@@ -42,7 +42,7 @@ from typing import ClassVar
 import numpy as np
 import pandas as pd
 
-from ..errors import DataValidationError, InvalidValueError
+from ..errors import DataValidationError, InvalidTypeError, InvalidValueError
 from . import representation as _rep
 
 __all__ = ["DIAGNOSTIC_FEATURES", "REGISTER_ALIASES", "DiagnosticFeatures", "register_values"]
@@ -355,7 +355,7 @@ class DiagnosticFeatures(_rep.Representation):
             ``"ok"`` or ``"missing_diagnostics"`` (a required register absent or not finite).
         """
         if not isinstance(frame, pd.DataFrame):
-            raise TypeError(f"frame must be a pandas DataFrame of data-contract rows; got {type(frame).__name__}")
+            raise InvalidTypeError(f"frame must be a pandas DataFrame of data-contract rows; got {type(frame).__name__}")
         if "measured_distance_m" in self.feature_names and "measured_distance_m" not in frame.columns:
             raise DataValidationError("frame lacks column 'measured_distance_m' (diagnostic_features uses the range)")
         reg, _ = self._registers(frame, self.feature_names)

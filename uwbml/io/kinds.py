@@ -13,7 +13,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from ..devices import get_device
-from ..errors import SchemaError, UnknownDeviceError
+from ..errors import InvalidTypeError, SchemaError, UnknownDeviceError
 
 __all__ = ["dataset_kinds", "magnitude_cir_rows", "range_only_datasets", "row_min"]
 
@@ -88,7 +88,7 @@ def range_only_datasets(data: pd.DataFrame | pa.Table) -> frozenset[str]:
     elif isinstance(data, pa.Table):
         table = data.select(cols)
     else:
-        raise TypeError(
+        raise InvalidTypeError(
             f"expected a pandas DataFrame or a pyarrow Table, got {type(data).__name__}"
         )
     kinds = dataset_kinds(table)

@@ -68,7 +68,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from ..devices import get_device, list_devices
-from ..errors import DataValidationError, SchemaError, UnknownDeviceError
+from ..errors import DataValidationError, InvalidTypeError, SchemaError, UnknownDeviceError
 from .kinds import dataset_kinds, row_min
 
 __all__ = [
@@ -464,7 +464,7 @@ def _conform(data: pd.DataFrame | pa.Table, source: str, require_all: bool) -> p
             for n in data.column_names
         }
     else:
-        raise TypeError(
+        raise InvalidTypeError(
             f"expected a pandas DataFrame or a pyarrow Table, got {type(data).__name__}"
         )
     return _assemble(columns)

@@ -40,7 +40,7 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
-from ..errors import InvalidValueError, SchemaError
+from ..errors import InvalidTypeError, InvalidValueError, SchemaError
 from ..localization import subset_residuals
 from .residual_kde import LABEL_AMBIGUOUS, LABEL_NLOS, kde_labels
 
@@ -102,7 +102,7 @@ def infer_dims(df: pd.DataFrame) -> int:
 
 def _check_input(df, h, dims, epoch_columns, min_anchors) -> list[str]:
     if not isinstance(df, pd.DataFrame):
-        raise TypeError(f"df must be a pandas DataFrame, got {type(df).__name__}")
+        raise InvalidTypeError(f"df must be a pandas DataFrame, got {type(df).__name__}")
     if isinstance(epoch_columns, str):
         epoch_columns = (epoch_columns,)
     keys = [c for c in epoch_columns if c in df.columns]

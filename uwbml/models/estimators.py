@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InvalidValueError
+from ..errors import InvalidTypeError, InvalidValueError
 
 __all__ = ["ESTIMATORS", "TASKS", "make_estimator", "estimator_class"]
 
@@ -84,7 +84,7 @@ def _seed_int(seed: Any) -> int | None:
     if seed is None:
         return None
     if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
-        raise TypeError(f"seed must be an int or None, got {type(seed).__name__} ({seed!r})")
+        raise InvalidTypeError(f"seed must be an int or None, got {type(seed).__name__} ({seed!r})")
     return int(seed)
 
 

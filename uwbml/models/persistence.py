@@ -28,7 +28,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from ..errors import UwbmlError
+from ..errors import InvalidTypeError, UwbmlError
 
 __all__ = [
     "ModelFileError",
@@ -168,7 +168,7 @@ def save_estimator(est: Any, path_dir: str | Path, name: str) -> dict[str, Any]:
     else:
         qn = _qualname(type(est))
         if qn not in SKLEARN_ESTIMATOR_TYPES:
-            raise TypeError(
+            raise InvalidTypeError(
                 f"save_estimator: cannot save a {qn} safely; expected one of {', '.join(SKLEARN_ESTIMATOR_TYPES)} "
                 "or a uwbml torch estimator (uwbml.models.torch_models)"
             )

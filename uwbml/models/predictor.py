@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..errors import DataValidationError, InvalidValueError, SchemaError
+from ..errors import DataValidationError, InvalidTypeError, InvalidValueError, SchemaError
 from .ood import DistributionGuard, OutOfDistributionWarning
 from .persistence import (
     ModelFileError,
@@ -803,4 +803,4 @@ def _json_default(o: Any) -> Any:
         return o.tolist()
     if isinstance(o, (tuple, set)):
         return list(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+    raise InvalidTypeError(f"not JSON serialisable: {type(o).__name__}")

@@ -49,7 +49,7 @@ from pydantic import (
 )
 
 from ..config_files import format_validation_error, read_yaml_mapping
-from ..errors import ConfigError, InvalidValueError
+from ..errors import ConfigError, InvalidTypeError, InvalidValueError
 from ..paths import config_dir
 from ..rng import RNGLike, as_generator
 from .geometry import GEOM_TOL_M as _GEOM_TOL_M
@@ -572,7 +572,7 @@ def scene_links(scene: Scene, rng: RNGLike = None) -> LinkBatch:
     ['los', 'concrete']
     """
     if not isinstance(scene, Scene):
-        raise TypeError(f"scene must be a Scene (see load_scene); got {type(scene).__name__}")
+        raise InvalidTypeError(f"scene must be a Scene (see load_scene); got {type(scene).__name__}")
     positions, times = scene.tags.positions(as_generator(rng))
     n_anchor = len(scene.anchors)
     n_pos = len(positions)
@@ -678,7 +678,7 @@ def assign_nlos_fraction(
     [2, 2]
     """
     if not isinstance(links, LinkBatch):
-        raise TypeError(f"links must be a LinkBatch; got {type(links).__name__}")
+        raise InvalidTypeError(f"links must be a LinkBatch; got {type(links).__name__}")
     q = float(q)
     if not 0.0 <= q <= 1.0:
         raise InvalidValueError(f"q is the share of NLOS anchors per epoch and must be in [0, 1]; got {q}")

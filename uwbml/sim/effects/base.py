@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ...config_files import read_yaml_mapping
 from ...devices.profile import DeviceProfile
-from ...errors import ConfigError, InvalidValueError, SimulationError
+from ...errors import ConfigError, InvalidTypeError, InvalidValueError, SimulationError
 from ...rng import RNGLike, as_generator, child_seed
 from ..links import LinkBatch
 from ..twr import SPEED_OF_LIGHT_M_S
@@ -147,11 +147,11 @@ EFFECTS: Mapping[str, type[RangeEffect]] = MappingProxyType(_REGISTRY)
 def register_effect(cls: type[RangeEffect]) -> type[RangeEffect]:
     """Class decorator adding an effect to :data:`EFFECTS` under ``cls.name``."""
     if not (isinstance(cls, type) and issubclass(cls, RangeEffect)):
-        raise TypeError(f"register_effect expects a RangeEffect subclass, got {cls!r}")
+        raise InvalidTypeError(f"register_effect expects a RangeEffect subclass, got {cls!r}")
     if not cls.name or not cls.name.isidentifier():
         raise InvalidValueError(f"{cls.__name__}.name must be a non-empty identifier, got {cls.name!r}")
     if not (isinstance(cls.Params, type) and issubclass(cls.Params, EffectParams)):
-        raise TypeError(f"{cls.__name__}.Params must subclass EffectParams")
+        raise InvalidTypeError(f"{cls.__name__}.Params must subclass EffectParams")
     if cls.name in _REGISTRY and _REGISTRY[cls.name] is not cls:
         raise InvalidValueError(
             f"an effect named {cls.name!r} is already registered ({_REGISTRY[cls.name].__name__}); "
@@ -245,7 +245,7 @@ def apply_effects(
         names of the applied effects (same string on every row).
     """
     if any(not isinstance(e, RangeEffect) for e in effects):
-        raise TypeError(
+        raise InvalidTypeError(
             "apply_effects expects RangeEffect instances; build dict configs with build_effects()"
         )
     n = len(links)
