@@ -1,11 +1,12 @@
-"""Throughput of the CIR simulator, end to end, against a per-path Python loop.
+"""Throughput of the CIR simulator, end to end, against a memory write of its output and a per-path Python loop.
 
 Prints one JSON object on stdout (progress bars go to stderr)::
 
     python benchmarks/bench_simulate.py                   # DW1000, 40k measurements
+    python benchmarks/bench_simulate.py --threads 1       # on one thread
     python benchmarks/bench_simulate.py --device dw3000 --n 20000
     python benchmarks/bench_simulate.py --profile         # + exclusive seconds per stage
-    python benchmarks/bench_simulate.py --stream 1000000  # 1e6 CIRs to parquet shards
+    python benchmarks/bench_simulate.py --stream 200000   # + 2e5 CIRs to parquet shards, same run
 
 What one *measurement* is in the main mode: a fresh 802.15.4a channel
 realisation (``office_los`` environment, direct path, diffuse S-V rays, ground
@@ -14,8 +15,24 @@ receiver noise, leading-edge TOA estimation of both directions of a TWR
 exchange, and the data-contract row with its CIR stored
 (:func:`uwbml.sim.simulator.simulate_links` with ``store_cir=True``).  Links are
 LOS, 1 to 10 m, one measurement per link.  The simulator uses as many threads
-as the process has CPUs unless ``--threads`` says otherwise (the output does
-not depend on it); ``n_threads`` in the output says which.
+as the process has CPUs (at most 8) unless ``--threads`` says otherwise (the
+output does not depend on it); ``n_threads`` in the output says which.
+
+``memcpy_cirs_per_s`` is the limit the generator is held against: the rate at
+which this process, on one thread, allocates fresh numpy arrays of the sizes of
+*every buffer of the table a batch returned* -- the float32 ``cir_re`` /
+``cir_im`` values (8128 bytes per DW1000 row), the float64 / int64 / bool
+columns, the string, list and map offsets and the validity bitmaps, 8.5 kB per
+DW1000 row in all -- and fills them with ``numpy.copyto`` from that table's
+buffers.  It is measured right after each timed batch, in the same run, so
+the machine's load weighs on both (the best of :data:`MEMORY_WRITE_REPEATS`
+writes per batch, each into freshly allocated arrays); ``cirs_per_s_vs_memcpy`` is
+``cirs_per_s / memcpy_cirs_per_s``.  ``memfill_cirs_per_s`` is the same
+allocation filled with a constant instead (a pure write, no read).
+``peak_rss_mb`` includes these copies of one batch's output (~85 MB for 10k DW1000 rows).
+``cpu_us_per_cir`` is the process's CPU time (user + system, all threads) per
+measurement during the timed calls: on a machine shared with other jobs it
+moves much less than the wall-clock rates.
 
 ``reference_loop_cirs_per_s`` times the straightforward implementation of the
 same measurement (:func:`reference_measurements`): the channel rays come from
@@ -24,11 +41,18 @@ Python loop over its rays adds each sampled pulse to the CIR, noise is added
 and the threshold crossing is searched, once per TWR direction.  It builds no
 table, so ``speedup`` is a lower bound.
 
-``--stream N`` writes N CIRs the way :func:`uwbml.sim.simulator.run_simulation`
+``--stream N`` first writes N CIRs the way :func:`uwbml.sim.simulator.run_simulation`
 does (shards of ``--shard-rows`` rows, each seeded by ``(seed, device, shard)``
-and written through :class:`uwbml.io.ShardWriter`), into a temporary directory
-that is deleted afterwards unless ``--keep``.  Only the stream runs in that mode,
-so ``stream_peak_rss_mb`` is the peak of the streaming process alone.
+and written through :class:`uwbml.io.ShardWriter`) into a temporary directory
+that is deleted afterwards unless ``--keep``, then runs the in-memory
+measurement above in the same process; ``stream_vs_memory`` is
+``stream_cirs_per_s / cirs_per_s``.  With ``--writers K`` (K >= 1, default 1)
+the shards are written by :class:`uwbml.io.parquet.BackgroundShardWriter` on K
+threads while the next shard is simulated (same files, byte for byte);
+``--writers 0`` writes each shard before simulating the next (``run_simulation``
+writes on one background thread, at most one shard waiting: ``--writers 1``
+with one shard less in memory).  ``stream_peak_rss_mb`` is read before the in-memory
+part starts, so it is the streaming part's peak.
 """
 
 from __future__ import annotations
@@ -61,6 +85,8 @@ from uwbml.sim.links import LinkBatch
 
 #: distances of the benchmark links (m)
 DISTANCE_RANGE_M = (1.0, 10.0)
+#: the memory write of each batch's output is timed this many times; the best counts (the limit)
+MEMORY_WRITE_REPEATS = 3
 
 #: stages timed by ``--profile``: (stage, function name, modules that may hold a reference to
 #: it); names a module lacks are skipped, so the same list profiles older code too
@@ -94,6 +120,12 @@ def benchmark_links(n: int, rng: np.random.Generator, condition: str = "los") ->
     anchor = np.tile([0.0, 0.0, 1.0], (n, 1))
     tag = np.column_stack([d, np.zeros(n), np.ones(n)])
     return LinkBatch.from_positions(anchor, tag, condition=condition)
+
+
+def _cpu_s() -> float:
+    """User + system CPU seconds of this process so far (all threads)."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def _peak_rss_mb() -> float:
@@ -226,6 +258,42 @@ def _thread_kwargs(threads: int | None) -> dict:
     return {"n_threads": threads}
 
 
+# ---- the memory-write limit -------------------------------------------------------
+def _table_buffers(table) -> list[np.ndarray]:
+    """Every buffer of every column chunk of ``table`` (values, offsets, validity), as uint8 views."""
+    out = []
+    for col in table.columns:
+        for chunk in col.chunks:
+            out.extend(np.frombuffer(b, dtype=np.uint8) for b in chunk.buffers() if b is not None and b.size)
+    return out
+
+
+def memory_write_s(table, repeats: int = MEMORY_WRITE_REPEATS) -> tuple[float, float]:
+    """Seconds to allocate fresh arrays of the sizes of ``table``'s buffers and (1) copy the
+    buffers into them, (2) fill them with a constant; one thread, the best of ``repeats``
+    (each repeat allocates anew)."""
+    bufs = _table_buffers(table)
+    t_copy = t_fill = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        copies = []
+        for b in bufs:
+            dst = np.empty_like(b)
+            np.copyto(dst, b)
+            copies.append(dst)
+        t_copy = min(t_copy, time.perf_counter() - t0)
+        del copies
+        t0 = time.perf_counter()
+        fills = []
+        for b in bufs:
+            dst = np.empty_like(b)
+            dst.fill(1)
+            fills.append(dst)
+        t_fill = min(t_fill, time.perf_counter() - t0)
+        del fills
+    return t_copy, t_fill
+
+
 def run_throughput(args) -> dict:
     cfg = SimulationConfig(store_cir=True, devices=(args.device,))
     dev = get_device(args.device)
@@ -241,10 +309,17 @@ def run_throughput(args) -> dict:
     n_batches = int(np.ceil(args.n / args.batch_size))
     batches = [benchmark_links(min(args.batch_size, args.n - k * args.batch_size), rng) for k in range(n_batches)]
     n_rows = 0
-    t0 = time.perf_counter()
+    elapsed = copy_s = fill_s = cpu_s = 0.0
     for links in tqdm(batches, desc=f"simulate {args.device}", unit="batch", file=sys.stderr, disable=args.quiet):
-        n_rows += simulator.simulate_links(links, dev, rng, config=cfg, **kw).table.num_rows
-    elapsed = time.perf_counter() - t0
+        c0, t0 = _cpu_s(), time.perf_counter()
+        table = simulator.simulate_links(links, dev, rng, config=cfg, **kw).table
+        elapsed += time.perf_counter() - t0
+        cpu_s += _cpu_s() - c0
+        n_rows += table.num_rows
+        if not timer:  # the memory write of this batch's output, right after it (same load)
+            dc, df = memory_write_s(table)
+            copy_s, fill_s = copy_s + dc, fill_s + df
+        del table
     if timer:
         timer.restore()
     out = {
@@ -258,7 +333,17 @@ def run_throughput(args) -> dict:
         "n_rows": n_rows,
         "elapsed_s": round(elapsed, 3),
         "cirs_per_s": round(args.n / elapsed, 1),
+        # CPU time (user + system, all threads) per measurement: less sensitive to other jobs
+        "cpu_us_per_cir": round(cpu_s / args.n * 1e6, 1),
     }
+    if not timer:
+        out.update(
+            memcpy_cirs_per_s=round(n_rows / copy_s, 1),
+            cirs_per_s_vs_memcpy=round((args.n / elapsed) / (n_rows / copy_s), 4),
+            memfill_cirs_per_s=round(n_rows / fill_s, 1),
+            output_bytes_per_row=round(sum(b.nbytes for b in _table_buffers(
+                simulator.simulate_links(benchmark_links(1000, rng), dev, rng, config=cfg, **kw).table)) / 1000, 1),
+        )
     if timer:
         stages = dict(sorted(timer.seconds.items(), key=lambda kv: -kv[1]))
         stages["unattributed"] = elapsed - sum(stages.values())
@@ -291,6 +376,9 @@ def run_stream(args) -> dict:
 
     cfg = SimulationConfig(store_cir=True, devices=(args.device,), shard_rows=args.shard_rows)
     dev = get_device(args.device)
+    # warm-up, as in the in-memory mode: config loading, crossing-lead calibration, lazy imports
+    warm = as_generator(args.seed)
+    simulator.simulate_links(benchmark_links(args.warmup, warm), dev, warm, config=cfg, **_thread_kwargs(args.threads))
     n_shards = int(np.ceil(args.stream / args.shard_rows))
     out_dir = tempfile.mkdtemp(prefix="uwbml-bench-stream-", dir=args.tmp_dir)
     n_rows = 0
@@ -302,15 +390,24 @@ def run_stream(args) -> dict:
             n_shards=n_shards,
         )
         bar = tqdm(total=args.stream, unit="cir", desc=f"stream {args.device}", file=sys.stderr, disable=args.quiet)
+        background = None
+        if args.writers > 0:  # imported here: older code (a baseline run) has no background writer
+            from uwbml.io.parquet import BackgroundShardWriter
+
+            background = BackgroundShardWriter(writer, threads=args.writers)
+        write = background.submit if background else writer.write_shard
         t0 = time.perf_counter()
         for k in range(n_shards):
             size = min(args.shard_rows, args.stream - k * args.shard_rows)
             seed = child_seed(args.seed, args.device, k)
             rng = as_generator(seed)
             res = simulator.simulate_links(benchmark_links(size, rng), dev, rng, config=cfg, **_thread_kwargs(args.threads))
-            writer.write_shard(k, res.table, seed=[int(x) for x in seed.entropy], skipped=res.skipped)
+            write(k, res.table, seed=[int(x) for x in seed.entropy], skipped=res.skipped)
             n_rows += res.table.num_rows
             bar.update(size)
+            del res
+        if background:
+            background.close()
         elapsed = time.perf_counter() - t0
         bar.close()
         disk = sum(os.path.getsize(os.path.join(out_dir, f)) for f in os.listdir(out_dir))
@@ -323,6 +420,7 @@ def run_stream(args) -> dict:
         "stream_rows": n_rows,
         "stream_shards": n_shards,
         "shard_rows": args.shard_rows,
+        "stream_writers": args.writers,
         "stream_s": round(elapsed, 1),
         "stream_cirs_per_s": round(args.stream / elapsed, 1),
         "stream_disk_gb": round(disk / 1e9, 2),
@@ -341,7 +439,10 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="n_threads for simulate_links (default: its own)")
     p.add_argument("--profile", action="store_true", help="report exclusive time per pipeline stage (one thread)")
-    p.add_argument("--stream", type=int, default=0, metavar="N", help="only stream N CIRs to parquet shards")
+    p.add_argument("--stream", type=int, default=0, metavar="N",
+                   help="also stream N CIRs to parquet shards (before the in-memory run)")
+    p.add_argument("--writers", type=int, default=1,
+                   help="--stream: background shard writer threads (0: write each shard before the next)")
     p.add_argument("--shard-rows", type=int, default=20_000, help="rows per shard in --stream mode")
     p.add_argument("--tmp-dir", default=None, help="where the --stream shards go (default: system temp)")
     p.add_argument("--keep", action="store_true", help="keep the --stream shards")
@@ -350,7 +451,14 @@ def main(argv=None) -> int:
     for name in ("n", "batch_size", "warmup", "shard_rows"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
-    out = run_stream(args) if args.stream > 0 else run_throughput(args)
+    if args.writers < 0:
+        p.error(f"--writers must be >= 0, got {args.writers}")
+    out = {}
+    if args.stream > 0:
+        out.update(run_stream(args))
+    out.update(run_throughput(args))
+    if args.stream > 0:
+        out["stream_vs_memory"] = round(out["stream_cirs_per_s"] / out["cirs_per_s"], 3)
     out.update(
         python=platform.python_version(),
         numpy=np.__version__,

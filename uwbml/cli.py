@@ -20,7 +20,7 @@ def _cmd_simulate(args) -> int:
     from .sim.simulator import run_simulation
 
     cfg = load_simulation_config(resolve_config(args.config, "experiments"), seed=args.seed)
-    manifest = run_simulation(cfg, args.out, progress=not args.quiet)
+    manifest = run_simulation(cfg, args.out, progress=not args.quiet, scheduler=args.scheduler)
     summary = {
         "out": str(args.out),
         "n_shards": manifest.get("n_shards"),
@@ -34,7 +34,7 @@ def _cmd_simulate(args) -> int:
 def _cmd_demo(args) -> int:
     from .evaluation.demo import run_demo
 
-    rep = run_demo(args.out, quick=args.quick, seed=args.seed, progress=not args.quiet)
+    rep = run_demo(args.out, quick=args.quick, seed=args.seed, progress=not args.quiet, workers=args.workers)
     print(f"report: {Path(args.out) / 'report.md'} ({rep['runtime_s']} s)")
     return 0
 
@@ -358,6 +358,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="output directory (resumable)")
     s.add_argument("--seed", type=_seed, default=None, help="override the config's seed")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--scheduler", default=None, metavar="ADDRESS|local",
+                   help="run the shards on a dask cluster: 'local' (one worker per CPU), 'local:N', or a "
+                        "scheduler address tcp://host:8786 (needs uwbml[dask]; same output; docs/scaling.md)")
     s.set_defaults(func=_cmd_simulate)
 
     d = sub.add_parser("demo", help="the main job on the embedded default: simulate every device and report")
@@ -365,6 +368,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--quick", action="store_true", help="few links (a smoke run; noisy statistics)")
     d.add_argument("--seed", type=_seed, default=0)
     d.add_argument("--quiet", action="store_true")
+    d.add_argument("--workers", type=int, choices=(1, 2), default=None,
+                   help="2: the closed-loop, P4 and cross-platform sections run on two worker processes (default where the "
+                        "machine has 2 CPUs or more; the report is the same)")
     d.set_defaults(func=_cmd_demo)
 
     m = sub.add_parser("import", help="import a measured dataset into the data contract (parquet)")

@@ -76,6 +76,7 @@ def _environments() -> dict[str, dict]:
     return yaml.safe_load((config_dir("channel") / "environments.yaml").read_text())
 
 
+@lru_cache(maxsize=16)
 def _environment(name: str) -> tuple[dict, object]:
     envs = _environments()
     if name not in envs:
@@ -223,7 +224,12 @@ def propagate(
     d_ref = float(env.get("pdp_reference_distance_m", 5.0))
     ctau = m_tau * SPEED_OF_LIGHT_M_S
     dm = np.repeat(d, counts)
-    m_pow *= np.square(dm / (dm + ctau) * (d_ref + ctau) / d_ref)
+    w = dm + ctau  # [dm / (dm + ctau) * (d_ref + ctau) / d_ref]^2, evaluated in place
+    np.divide(dm, w, out=w)
+    ctau += d_ref
+    w *= ctau
+    w /= d_ref
+    m_pow *= np.square(w, out=w)
     tot = np.bincount(m_row, weights=m_pow, minlength=n)
     scale = np.divide(dp_pow * ratio, tot, out=np.zeros(n), where=tot > 0)
     m_pow *= np.repeat(scale, counts)
@@ -271,9 +277,12 @@ def propagate(
                 extra_pow.append(dp_pow[idx] * 10.0 ** (dfr.relative_gain_db.draw(rng, k) / 10.0))
 
     dp_gain = np.sqrt(dp_pow * 10.0 ** (-dp_att / 10.0)) * present
+    m_delay = np.repeat(tof, counts)
+    m_delay += m_tau
     rows = [np.arange(n), m_row]
-    taus = [tof + dp_delay, np.repeat(tof, counts) + m_tau]
-    gains = [dp_gain.astype(complex), _phasor(np.sqrt(m_pow), m_ph)]
+    taus = [tof + dp_delay, m_delay]
+    # the diffuse gains are written into the output array at the end (``None`` here)
+    gains = [dp_gain.astype(complex), None]
     kinds = [np.full(n, RAY_DIRECT, np.int8), np.full(len(m_row), RAY_DIFFUSE, np.int8)]
     for r, t, p in zip(extra_rows, extra_tau, extra_pow, strict=True):
         rows.append(r)
@@ -297,11 +306,19 @@ def propagate(
         taus.append(tof + gd + dp_delay)
         gains.append(np.sqrt(dp_pow * 10.0 ** (-dp_att / 10.0)) * gg * present)
         kinds.append(np.full(n, RAY_GROUND, np.int8))
+    gain = np.empty(sum(len(r) for r in rows), dtype=np.complex128)
+    at = 0
+    for r, g in zip(rows, gains, strict=True):
+        if g is None:
+            _phasor(np.sqrt(m_pow), m_ph, out=gain[at : at + len(r)])
+        else:
+            gain[at : at + len(r)] = g
+        at += len(r)
     return LinkChannel(
         n=n,
-        row=np.concatenate(rows).astype(np.int64),
+        row=np.concatenate(rows).astype(np.int64, copy=False),
         delay_s=np.concatenate(taus),
-        gain=np.concatenate(gains),
+        gain=gain,
         kind=np.concatenate(kinds),
         distance_m=d,
         tof_s=tof,
@@ -311,15 +328,18 @@ def propagate(
     )
 
 
-def _phasor(amplitude: np.ndarray, phase_rad: np.ndarray) -> np.ndarray:
-    """``amplitude * exp(1j * phase_rad)`` as complex128.
+def _phasor(amplitude: np.ndarray, phase_rad: np.ndarray, *, out: np.ndarray | None = None) -> np.ndarray:
+    """``amplitude * exp(1j * phase_rad)`` as complex128 (into ``out`` when given).
 
     Sine and cosine are evaluated in single precision (phase error < 1e-6 rad,
     far below what a CIR resolves): a complex128 ``exp`` costs ~25x more and
     was the largest cost of building a channel.
     """
     ph = np.asarray(phase_rad, dtype=np.float32)
-    out = np.empty(len(ph), dtype=np.complex128)
-    out.real = amplitude * np.cos(ph)
-    out.imag = amplitude * np.sin(ph)
+    if out is None:
+        out = np.empty(len(ph), dtype=np.complex128)
+    trig = np.cos(ph)
+    np.multiply(amplitude, trig, out=out.real)
+    np.sin(ph, out=trig)
+    np.multiply(amplitude, trig, out=out.imag)
     return out

@@ -289,7 +289,8 @@ def sv_rays(
         gamma_l[:, 0] = p.gamma_1
     cl_valid = (np.arange(L)[None, :] < n_cl[:, None]) & (T < max_excess_delay_ns)
     cl_valid[:, 0] = True
-    peak = np.where(cl_valid, omega / gamma_l, 0.0)
+    omega_per_gamma = omega / gamma_l  # the mean power of a cluster's first ray
+    peak = np.where(cl_valid, omega_per_gamma, 0.0)
     floor = peak.max(axis=1, keepdims=True) * 10.0 ** (-dynamic_range_db / 10.0)
     if min_relative_power is not None:
         # expected total energy of a realisation: sum over clusters of Omega_l / mean gap
@@ -326,21 +327,26 @@ def sv_rays(
     tau = tau[inside]
     first_ray = _starts(kept)  # index of each kept cluster's first ray
 
-    # per-cluster quantities expanded to rays by repetition (segments are contiguous)
-    T_k = np.repeat(T.ravel()[seg], kept)
+    # per-cluster quantities expanded to rays by repetition (segments are contiguous);
+    # mean power Omega_l / gamma_l * exp(-tau / gamma_l), evaluated in place
     g_k = np.repeat(gamma_l.ravel()[seg], kept)
-    om_k = np.repeat(omega.ravel()[seg], kept)
-    mean_pow = om_k / g_k * np.exp(-tau / g_k)
+    mean_pow = np.divide(tau, g_k)
+    np.negative(mean_pow, out=mean_pow)  # -(tau / g) is (-tau) / g exactly
+    np.exp(mean_pow, out=mean_pow)
+    mean_pow *= np.repeat(omega_per_gamma.ravel()[seg], kept)  # commutes exactly
     if rising:
         # rising first cluster (reference model, nlos 2), with gamma := gamma_1
+        om_k = np.repeat(omega.ravel()[seg], kept)
         g1, gr, chi = p.gamma_1, p.gamma_rise, p.chi
         first = om_k * (1 - chi * np.exp(-tau / gr)) * np.exp(-tau / g1) * (g1 + gr) / g1 / (g1 + gr * (1 - chi))
         l_idx = np.repeat(seg % L, kept)
         mean_pow = np.where(l_idx == 0, first, mean_pow)
     # m ~ LogNormal(m0, sigma_m0) as exp(m0 + sigma_m0 z) in single precision (a shape
     # parameter): torch's float32 normals are ~5x cheaper than numpy's lognormal
-    z = gaussian_fill(np.empty(len(tau), dtype=np.float32), 1.0, rng)
-    m = np.exp(np.float32(p.m0) + np.float32(p.sigma_m0) * z)
+    m = gaussian_fill(np.empty(len(tau), dtype=np.float32), 1.0, rng)
+    m *= np.float32(p.sigma_m0)
+    m += np.float32(p.m0)
+    np.exp(m, out=m)
     if p.m0_sp is not None and p.sfading_mode in (1, 2):
         # m0_sp for the first ray (sfading 1) or every cluster's first ray (sfading 2);
         # a dropped first ray is not there to get it
@@ -349,12 +355,16 @@ def sv_rays(
             sp = sp & ~first_cluster
         m[first_ray[sp]] = p.m0_sp
     np.maximum(m, 0.5, out=m)
-    power = rng.standard_gamma(m)
+    m64 = m.astype(np.float64)  # standard_gamma reads its shape as float64 anyway
+    power = rng.standard_gamma(m64)
     power *= mean_pow
-    power /= m
+    power /= m64
+    delay = np.repeat(T.ravel()[seg], kept)
+    delay += tau
+    delay *= 1e-9
     return SVRays(
         n_rays=np.bincount(seg // L, weights=kept, minlength=n).astype(np.int64),
-        excess_delay_s=(T_k + tau) * 1e-9,
+        excess_delay_s=delay,
         power=power,
         phase_rad=rng.uniform(0.0, 2 * np.pi, size=len(tau)),
     )
@@ -382,5 +392,6 @@ def _ray_delays_ns(p: SVParams, rng: np.random.Generator, seg_start: np.ndarray,
     else:
         e /= p.lambda_
     e[seg_start] = 0.0  # first ray at the cluster arrival
-    cs = np.cumsum(e)
-    return cs - np.repeat(cs[seg_start], seg_count)
+    cs = np.cumsum(e, out=e)
+    cs -= np.repeat(cs[seg_start], seg_count)
+    return cs

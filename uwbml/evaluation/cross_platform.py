@@ -48,6 +48,7 @@ from __future__ import annotations
 import json
 import time
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -300,37 +301,66 @@ def _cell(p: PipelineSpec, train: str, test: str, e, e_hat, offset, per_split) -
             "n_splits": int(red.size)}
 
 
-def _matrix(cfg, pipelines, feats, index, splits, offsets, progress) -> tuple[list, list]:
-    from tqdm.auto import tqdm
+class _Grid:
+    """What every fit of the grids shares (sent once to each dask worker): the campaign's
+    features per device, their rows by location, the LOS offsets and the config's seed."""
 
-    devices = list(cfg.campaign.devices)
+    def __init__(self, feats: _Features, index: dict, offsets: dict, devices: list, seed: int):
+        self.feats, self.index, self.offsets, self.devices, self.seed = feats, index, offsets, devices, seed
+
+
+def _one_core():
+    """One core per fit on a dask worker (the client's run holds the same limit for the serial loop)."""
+    import contextlib
+
+    from ..distributed import worker_threads
+
+    if worker_threads() is None:
+        return contextlib.nullcontext()
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1)
+
+
+def _matrix_fit(g: _Grid, unit) -> list:
+    """One fit of the matrix: pipeline ``p`` on device ``d1``'s training locations of split ``s``;
+    per test device, (device, errors, predictions, split reduction, NLOS labels, NLOS probabilities)."""
+    p, s, d1 = unit
+    with _one_core():
+        feats, index = g.feats, g.index
+        fit_rows = {d: _pick(index[d], s.train) for d in g.devices}
+        seed = _seed(g.seed, "matrix", p.name, d1, s.index)
+        fitted, _ = _fit_pipeline(p, feats, fit_rows, (d1, fit_rows[d1]), (d1, _pick(index[d1], s.val)), g.offsets[d1], seed)
+        out = []
+        for d2 in g.devices:
+            te = _pick(index[d2], s.test)
+            if te.size == 0:
+                continue
+            X = feats.get(fitted.rep, d2)[te]
+            e = feats.frames[d2]["_error"].to_numpy()[te]
+            h = fitted.predict_error(X, g.offsets[d2])
+            prob = fitted.nlos_prob(X)
+            y = None if prob is None else ~feats.frames[d2]["los"].to_numpy(bool)[te]
+            out.append((d2, e, h, 1 - np.mean(np.abs(e - h)) / np.mean(np.abs(e)), y, prob))
+        return out
+
+
+def _matrix(ex, g: _Grid, pipelines, splits, progress) -> tuple[list, list]:
+    plan = [(p, s, d1) for p in pipelines for s in splits for d1 in g.devices]
+    fits = ex.map(_matrix_fit, plan, shared=g, progress=progress, desc="cross-platform fits", unit="fit")
     acc = defaultdict(lambda: {"e": [], "h": [], "s": []})
     cacc = defaultdict(lambda: {"y": [], "p": []})
-    bar = tqdm(total=len(pipelines) * len(splits) * len(devices), desc="cross-platform fits", unit="fit", disable=not progress)
-    for p in pipelines:
-        for s in splits:
-            fit_rows = {d: _pick(index[d], s.train) for d in devices}
-            for d1 in devices:
-                seed = _seed(cfg.seed, "matrix", p.name, d1, s.index)
-                fitted, _ = _fit_pipeline(p, feats, fit_rows, (d1, fit_rows[d1]), (d1, _pick(index[d1], s.val)), offsets[d1], seed)
-                for d2 in devices:
-                    te = _pick(index[d2], s.test)
-                    if te.size == 0:
-                        continue
-                    X = feats.get(fitted.rep, d2)[te]
-                    e = feats.frames[d2]["_error"].to_numpy()[te]
-                    h = fitted.predict_error(X, offsets[d2])
-                    a = acc[(p.name, d1, d2)]
-                    a["e"].append(e)
-                    a["h"].append(h)
-                    a["s"].append(1 - np.mean(np.abs(e - h)) / np.mean(np.abs(e)))
-                    prob = fitted.nlos_prob(X)
-                    if prob is not None:
-                        cacc[(p.name, d1, d2)]["y"].append(~feats.frames[d2]["los"].to_numpy(bool)[te])
-                        cacc[(p.name, d1, d2)]["p"].append(prob)
-                bar.update()
-    bar.close()
+    for (p, _, d1), cells in zip(plan, fits, strict=True):  # plan order: the serial loop's aggregation
+        for d2, e, h, red, y, prob in cells:
+            a = acc[(p.name, d1, d2)]
+            a["e"].append(e)
+            a["h"].append(h)
+            a["s"].append(red)
+            if prob is not None:
+                cacc[(p.name, d1, d2)]["y"].append(y)
+                cacc[(p.name, d1, d2)]["p"].append(prob)
     by_name = {p.name: p for p in pipelines}
+    offsets = g.offsets
     matrix = [_cell(by_name[n], d1, d2, a["e"], a["h"], offsets[d2], a["s"]) for (n, d1, d2), a in acc.items()]
     cls = [{"pipeline": n, "model": by_name[n].model, "representation": by_name[n].representation, "train": d1, "test": d2,
             **classifier_metrics(np.concatenate(c["y"]), np.concatenate(c["p"]))} for (n, d1, d2), c in cacc.items()]
@@ -394,15 +424,31 @@ def _information_bounds(cfg, frames, index, splits, offsets) -> list:
     return out
 
 
-def _loeo(cfg, pipelines, feats, index, offsets, progress) -> list:
-    from tqdm.auto import tqdm
+def _loeo_fit(g: _Grid, unit) -> list:
+    """One fit of leave-one-environment-out: pipeline ``p`` on device ``d1``, every environment but
+    ``env``; one cell per test device."""
+    p, env, d1, train, val, test, train_envs = unit
+    with _one_core():
+        feats, index = g.feats, g.index
+        fit_rows = {d: _pick(index[d], train) for d in g.devices}
+        seed = _seed(g.seed, "loeo", p.name, d1, env)
+        fitted, _ = _fit_pipeline(p, feats, fit_rows, (d1, fit_rows[d1]), (d1, _pick(index[d1], val)), g.offsets[d1], seed)
+        out = []
+        for d2 in g.devices:
+            te = _pick(index[d2], test)
+            X = feats.get(fitted.rep, d2)[te]
+            e = feats.frames[d2]["_error"].to_numpy()[te]
+            h = fitted.predict_error(X, g.offsets[d2])
+            cell = _cell(p, d1, d2, [e], [h], g.offsets[d2], [1 - np.mean(np.abs(e - h)) / np.mean(np.abs(e))])
+            out.append({"held_out_environment": env, "train_environments": train_envs, **cell})
+        return out
 
-    devices = list(cfg.campaign.devices)
+
+def _loeo(ex, g: _Grid, cfg, pipelines, progress) -> list:
     envs = list(cfg.campaign.environments)
     if len(envs) < 2:
         return []
-    out = []
-    bar = tqdm(total=len(pipelines) * len(envs) * len(devices), desc="leave-one-environment-out", unit="fit", disable=not progress)
+    plan = []
     for p in pipelines:
         for env in envs:
             locs = [loc for loc in cfg.campaign.locations if not loc.startswith(env + "/")]
@@ -410,20 +456,10 @@ def _loeo(cfg, pipelines, feats, index, offsets, progress) -> list:
             val = [str(x) for x in gen.choice(locs, size=min(cfg.leave_one_environment_out.n_val, len(locs) - 1), replace=False)]
             train = [x for x in locs if x not in val]
             test = [loc for loc in cfg.campaign.locations if loc.startswith(env + "/")]
-            fit_rows = {d: _pick(index[d], train) for d in devices}
-            for d1 in devices:
-                seed = _seed(cfg.seed, "loeo", p.name, d1, env)
-                fitted, _ = _fit_pipeline(p, feats, fit_rows, (d1, fit_rows[d1]), (d1, _pick(index[d1], val)), offsets[d1], seed)
-                for d2 in devices:
-                    te = _pick(index[d2], test)
-                    X = feats.get(fitted.rep, d2)[te]
-                    e = feats.frames[d2]["_error"].to_numpy()[te]
-                    h = fitted.predict_error(X, offsets[d2])
-                    cell = _cell(p, d1, d2, [e], [h], offsets[d2], [1 - np.mean(np.abs(e - h)) / np.mean(np.abs(e))])
-                    out.append({"held_out_environment": env, "train_environments": sorted({t.split('/')[0] for t in locs}), **cell})
-                bar.update()
-    bar.close()
-    return out
+            train_envs = sorted({t.split('/')[0] for t in locs})
+            plan += [(p, env, d1, train, val, test, train_envs) for d1 in g.devices]
+    fits = ex.map(_loeo_fit, plan, shared=g, progress=progress, desc="leave-one-environment-out", unit="fit")
+    return [cell for cells in fits for cell in cells]
 
 
 def _stack_sources(p, feats, rep, rows: dict[str, np.ndarray], offsets) -> tuple[np.ndarray, np.ndarray]:
@@ -434,7 +470,27 @@ def _stack_sources(p, feats, rep, rows: dict[str, np.ndarray], offsets) -> tuple
     return X, y
 
 
-def _lodo(cfg, pipelines, feats, index, splits, offsets, progress) -> list:
+def _lodo_fit(g: _Grid, unit) -> tuple[np.ndarray, np.ndarray, float]:
+    """One fit of leave-one-device-out: pipeline ``p`` on every device but ``held``, split ``s``;
+    the held-out device's test errors, predictions and the split's reduction."""
+    p, held, s = unit
+    with _one_core():
+        feats, index, offsets = g.feats, g.index, g.offsets
+        src = [d for d in g.devices if d != held]
+        fit_rows = {d: _pick(index[d], s.train) for d in src}
+        val_rows = {d: _pick(index[d], s.val) for d in src}
+        rep = _fit_rep(p, feats, pd.concat([feats.frames[d].iloc[i] for d, i in fit_rows.items()], ignore_index=True))
+
+        (X, y), (Xv, yv) = (_stack_sources(p, feats, rep, r, offsets) for r in (fit_rows, val_rows))
+        reg = _fit_est(_make_est(p, "regress", _seed(g.seed, "lodo", p.name, held, s.index)), X, y, Xv, yv)
+        fitted = _Fitted(p, rep, reg, None, 0.0)
+        te = _pick(index[held], s.test)
+        e = feats.frames[held]["_error"].to_numpy()[te]
+        h = fitted.predict_error(feats.get(rep, held)[te], offsets[held])
+        return e, h, 1 - np.mean(np.abs(e - h)) / np.mean(np.abs(e))
+
+
+def _lodo(ex, g: _Grid, pipelines, splits, progress) -> list:
     """Leave one device out: the device-agnostic use case (a model for a chip nobody trained on).
 
     Per split, one regressor is trained on the training locations of every device but
@@ -442,39 +498,67 @@ def _lodo(cfg, pipelines, feats, index, splits, offsets, progress) -> list:
     early-stopped on their validation locations, and tested on the held-out device's
     test locations (the same location splits as the matrix).
     """
-    from tqdm.auto import tqdm
-
-    devices = list(cfg.campaign.devices)
+    devices = g.devices
     if len(devices) < 2:
         return []
+    plan = [(p, held, s) for p in pipelines for held in devices for s in splits]
+    fits = iter(ex.map(_lodo_fit, plan, shared=g, progress=progress, desc="leave-one-device-out", unit="fit"))
     out = []
-    bar = tqdm(total=len(pipelines) * len(splits) * len(devices), desc="leave-one-device-out", unit="fit", disable=not progress)
     for p in pipelines:
         for held in devices:
             src = [d for d in devices if d != held]
-            e_all, h_all, per_split = [], [], []
-            for s in splits:
-                fit_rows = {d: _pick(index[d], s.train) for d in src}
-                val_rows = {d: _pick(index[d], s.val) for d in src}
-                rep = _fit_rep(p, feats, pd.concat([feats.frames[d].iloc[i] for d, i in fit_rows.items()], ignore_index=True))
-
-                (X, y), (Xv, yv) = (_stack_sources(p, feats, rep, r, offsets) for r in (fit_rows, val_rows))
-                reg = _fit_est(_make_est(p, "regress", _seed(cfg.seed, "lodo", p.name, held, s.index)), X, y, Xv, yv)
-                fitted = _Fitted(p, rep, reg, None, 0.0)
-                te = _pick(index[held], s.test)
-                e = feats.frames[held]["_error"].to_numpy()[te]
-                h = fitted.predict_error(feats.get(rep, held)[te], offsets[held])
-                e_all.append(e)
-                h_all.append(h)
-                per_split.append(1 - np.mean(np.abs(e - h)) / np.mean(np.abs(e)))
-                bar.update()
-            cell = _cell(p, "+".join(src), held, e_all, h_all, offsets[held], per_split)
+            e_all, h_all, per_split = zip(*(next(fits) for _ in splits), strict=True)
+            cell = _cell(p, "+".join(src), held, list(e_all), list(h_all), g.offsets[held], list(per_split))
             out.append({"held_out_device": held, "train_devices": src, **cell})
-    bar.close()
     return out
 
 
-def _sim_to_real(cfg, pipelines, feats, index, offsets, progress) -> dict:
+@dataclass
+class _SimToReal:
+    """What the sim-to-real fits of one training set share."""
+
+    ts: str
+    seed: int
+    frame: pd.DataFrame
+    sim_feats: _Features
+    real_feats: _Features
+    tr: np.ndarray
+    va: np.ndarray
+    off_sim: float
+    real_offset: float
+    cal_rows: pd.DataFrame
+    e_real: np.ndarray
+    cond: np.ndarray
+    y_real: np.ndarray
+
+
+def _sim_to_real_fit(j: _SimToReal, p: PipelineSpec) -> dict:
+    """Pipeline ``p`` trained on the simulated training set ``j.ts``, tested on the real rows."""
+    with _one_core():
+        seed = _seed(j.seed, "sim-to-real", p.name, j.ts)
+        # naive min-max: fitted on the simulated training rows; the real chip is a dw1000
+        # too, so its rows are scaled with the simulated dw1000's min / max (the naive deployment)
+        fitted, _ = _fit_pipeline(p, j.sim_feats, {"sim": j.tr}, ("sim", j.tr), ("sim", j.va), j.off_sim, seed)
+        rep = fitted.rep
+        if hasattr(rep, "add_calibration"):  # the same model, calibrated on the real chip's LOS rows
+            rep = type(rep).from_state(rep.get_state()).add_calibration(j.cal_rows)
+        elif j.real_feats.budget is not None:  # the same model, with the real chip's LOS link budget
+            rep = _make_rep(p, j.real_feats.budget)
+            rep.fit(j.frame.iloc[j.tr])
+        X = j.real_feats.get(rep, "real")
+        h = fitted.predict_error(X, j.real_offset)
+        e_real, cond = j.e_real, j.cond
+        m = range_metrics(e_real, h, j.real_offset)
+        per_cond = {c: range_metrics(e_real[cond == c], h[cond == c], j.real_offset) for c in sorted(set(cond))}
+        r = {"pipeline": p.name, "model": p.model, "representation": p.representation, "calibration": p.calibration,
+             "training_set": j.ts, **m, "per_condition": per_cond}
+        prob = fitted.nlos_prob(X)
+        if prob is not None:
+            r["classifier"] = classifier_metrics(j.y_real, prob)
+        return r
+
+
+def _sim_to_real(ex, cfg, pipelines, feats, offsets, progress) -> dict:
     """Train on simulated DW1000 only, test on the real Kolakowski 2018 DW1000 rows.
 
     The real chip's antenna-delay offset (and LOS link budget) come from
@@ -525,31 +609,13 @@ def _sim_to_real(cfg, pipelines, feats, index, offsets, progress) -> dict:
                              "simulate_s": round(time.perf_counter() - t0, 2)}
         if ts != "stock":
             training_sets[ts]["config"] = "configs/fitted/kolakowski2018_channel.yaml"
-        sim_feats = _Features({"sim": frame}, budget, cal)
         idx = _rows_by_location(frame)
-        tr, va = _pick(idx, train), _pick(idx, val)
-        real_feats = _Features({"real": real_eval}, None if budget is None else {**budget, dev: real_budget})
-        for p in pipelines:
-            seed = _seed(cfg.seed, "sim-to-real", p.name, ts)
-            # naive min-max: fitted on the simulated training rows; the real chip is a dw1000
-            # too, so its rows are scaled with the simulated dw1000's min / max (the naive deployment)
-            fitted, _ = _fit_pipeline(p, sim_feats, {"sim": tr}, ("sim", tr), ("sim", va), off_sim, seed)
-            rep = fitted.rep
-            if hasattr(rep, "add_calibration"):  # the same model, calibrated on the real chip's LOS rows
-                rep = type(rep).from_state(rep.get_state()).add_calibration(cal_rows)
-            elif real_feats.budget is not None:  # the same model, with the real chip's LOS link budget
-                rep = _make_rep(p, real_feats.budget)
-                rep.fit(frame.iloc[tr])
-            X = real_feats.get(rep, "real")
-            h = fitted.predict_error(X, real_offset)
-            m = range_metrics(e_real, h, real_offset)
-            per_cond = {c: range_metrics(e_real[cond == c], h[cond == c], real_offset) for c in sorted(set(cond))}
-            r = {"pipeline": p.name, "model": p.model, "representation": p.representation, "calibration": p.calibration,
-                 "training_set": ts, **m, "per_condition": per_cond}
-            prob = fitted.nlos_prob(X)
-            if prob is not None:
-                r["classifier"] = classifier_metrics(y_real, prob)
-            results.append(r)
+        shared = _SimToReal(ts=ts, seed=cfg.seed, frame=frame, sim_feats=_Features({"sim": frame}, budget, cal),
+                            real_feats=_Features({"real": real_eval}, None if budget is None else {**budget, dev: real_budget}),
+                            tr=_pick(idx, train), va=_pick(idx, val), off_sim=off_sim, real_offset=real_offset,
+                            cal_rows=cal_rows, e_real=e_real, cond=cond, y_real=y_real)
+        results += ex.map(_sim_to_real_fit, pipelines, shared=shared, progress=progress, desc=f"sim-to-real {ts}",
+                          unit="fit")
     return {"status": "ok", "reason": reason, "train_device": dev, "n_eval_rows": int(ev.size),
             "eval_sessions": int(real_eval["session"].nunique()), "calibration_sessions": cal_sessions,
             "real_calibration_offset_m": real_offset, "real_link_budget_db": real_budget, "training_sets": training_sets,
@@ -581,7 +647,8 @@ def _claims(matrix: list, cfg) -> dict:
     return out
 
 
-def run_evaluation(config_path: str | Path, out_dir: str | Path, *, quick: bool = False, progress: bool = True) -> dict:
+def run_evaluation(config_path: str | Path, out_dir: str | Path, *, quick: bool = False, progress: bool = True,
+                   scheduler=None) -> dict:
     """Run the cross-platform evaluation and write ``report.json``, ``report.md`` and heatmaps.
 
     Parameters
@@ -596,6 +663,10 @@ def run_evaluation(config_path: str | Path, out_dir: str | Path, *, quick: bool 
         Apply the config's ``quick`` overrides (small campaign, few splits, short training).
     progress : bool
         tqdm progress bars.
+    scheduler : None, "local", "local:N", address or distributed.Client
+        Where the fits run (:mod:`uwbml.distributed`): None in this process; otherwise each
+        fit of the matrix, leave-one-environment-out, leave-one-device-out and sim-to-real is
+        a unit on a dask cluster (seeded by its own key: the same report but ``runtime_s``).
 
     Returns
     -------
@@ -611,10 +682,12 @@ def run_evaluation(config_path: str | Path, out_dir: str | Path, *, quick: bool 
     # one core per fit (OpenMP / BLAS of the tree models and numpy): the harness is meant to
     # run beside other jobs, and spinning OpenMP teams on a shared machine are ~100x slower
     with threadpool_limits(limits=1):
-        return _run(config_path, out_dir, quick=quick, progress=progress)
+        return _run(config_path, out_dir, quick=quick, progress=progress, scheduler=scheduler)
 
 
-def _run(config_path, out_dir, *, quick: bool, progress: bool) -> dict:
+def _run(config_path, out_dir, *, quick: bool, progress: bool, scheduler=None) -> dict:
+    from ..distributed import executor
+
     t_start = time.perf_counter()
     cfg = load_cross_platform_config(config_path)
     if quick:
@@ -637,27 +710,29 @@ def _run(config_path, out_dir, *, quick: bool, progress: bool) -> dict:
     splits = location_splits(cfg.campaign.locations, cfg.splits.n_splits, n_test=cfg.splits.n_test,
                              n_val=cfg.splits.n_val, seed=cfg.seed)
     check_splits(splits)
+    grid = _Grid(feats, index, offsets, devices, cfg.seed)
 
-    t0 = time.perf_counter()
-    matrix, cls = _matrix(cfg, cfg.pipelines, feats, index, splits, offsets, progress)
-    t_matrix = time.perf_counter() - t0
+    with executor(scheduler) as ex:
+        t0 = time.perf_counter()
+        matrix, cls = _matrix(ex, grid, cfg.pipelines, splits, progress)
+        t_matrix = time.perf_counter() - t0
 
-    bounds = _information_bounds(cfg, frames, index, splits, offsets)
+        bounds = _information_bounds(cfg, frames, index, splits, offsets)
 
-    t0 = time.perf_counter()
-    lo_cfg = cfg.leave_one_environment_out
-    loeo = _loeo(cfg, _select(cfg, lo_cfg.pipelines), feats, index, offsets, progress) if lo_cfg.enabled else []
-    t_loeo = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        lo_cfg = cfg.leave_one_environment_out
+        loeo = _loeo(ex, grid, cfg, _select(cfg, lo_cfg.pipelines), progress) if lo_cfg.enabled else []
+        t_loeo = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    ld_cfg = cfg.leave_one_device_out
-    lodo = _lodo(cfg, _select(cfg, ld_cfg.pipelines), feats, index, splits, offsets, progress) if ld_cfg.enabled else []
-    t_lodo = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        ld_cfg = cfg.leave_one_device_out
+        lodo = _lodo(ex, grid, _select(cfg, ld_cfg.pipelines), splits, progress) if ld_cfg.enabled else []
+        t_lodo = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    s2r = (_sim_to_real(cfg, _select(cfg, cfg.sim_to_real.pipelines), feats, index, offsets, progress)
-           if cfg.sim_to_real.enabled else {"status": "skipped", "reason": "disabled in the config"})
-    t_s2r = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        s2r = (_sim_to_real(ex, cfg, _select(cfg, cfg.sim_to_real.pipelines), feats, offsets, progress)
+               if cfg.sim_to_real.enabled else {"status": "skipped", "reason": "disabled in the config"})
+        t_s2r = time.perf_counter() - t0
 
     report = {
         "name": cfg.name, "quick": quick, "config": str(config_path),

@@ -148,9 +148,145 @@ def _stats(err: np.ndarray) -> dict[str, float]:
     return error_stats(err, ("mean_m", "std_m", "p95_m", "n", "failed"))
 
 
+def _p4_anchor_count(job: dict[str, Any], unit) -> dict[str, Any]:
+    """Steps 1-3 of :func:`run_p4` for one anchor count ``n`` on its drawn scenes
+    (``unit = (n, dev_scenes, train_scenes, held_scenes)``): everything else is seeded by
+    ``seed`` and ``n``, so the anchor counts are independent units."""
+    n, dev_scenes, train_scenes, held_scenes = unit
+    db_train, db_test, grid, sigma = job["db_train"], job["db_test"], job["grid"], job["sigma"]
+    qs, seed, quick = job["qs"], job["seed"], job["quick"]
+    labelling, rf_rows, loc_rows = [], [], []
+    anchors = p4_anchors(n)
+    # 1. development scene -> h
+    dev = []
+    for s in dev_scenes:
+        dev.append((subset_residuals(anchors, s["ranges_m"]).anchor_residual, s["nlos"]))
+    choice = choose_bandwidth(dev)
+    h = choice.h
+    bandwidth = {"h": h, "score": choice.score,
+                 "curve": [{"h": t["h"], "score": t["score"],
+                            "acc_balanced": [p["acc_balanced"] for p in t["per_set"]],
+                            "classified_pct": [p["classified_pct"] for p in t["per_set"]]} for t in choice.table]}
+    # 2. training scene: labels (TABLE II) and the self-labelled training set
+    xs, ys, amb_x, amb_t, reg_x, reg_y, xr, amb_xr, reg_xr = [], [], [], [], [], [], [], [], []
+    protocol = []  # (q, sample, ambiguous-epoch mask, features with residuals) of P4's test set
+    for q, s in zip(qs, train_scenes, strict=True):
+        an = subset_residuals(anchors, s["ranges_m"])
+        labels, _ = kde_labels(an.anchor_residual, h)
+        sc = labelling_scores(labels, s["nlos"])
+        ref = P4_TABLE_II.get((n, int(round(q * 100))))
+        labelling.append({"N": n, "Q": q, **sc, "h": h,
+                          **({"p4_acc_los": ref[0], "p4_acc_nlos": ref[1], "p4_acc_balanced": ref[2],
+                              "p4_classified_pct": ref[3]} if ref else {})})
+        if q == 0.0:
+            continue
+        feats = db_train.features[s["db_index"]]
+        featr = np.concatenate([feats, residual_features(anchors, s["ranges_m"])], axis=2)
+        tmask, target = nlos_error_targets(anchors, s["ranges_m"], labels)
+        reg_x.append(feats[tmask])
+        reg_xr.append(featr[tmask])
+        reg_y.append(target[tmask])
+        done = labels != LABEL_AMBIGUOUS
+        protocol.append((q, s, ~done.all(axis=1), featr))
+        xs.append(feats[done])
+        xr.append(featr[done])
+        ys.append(labels[done] == LABEL_NLOS)
+        amb_x.append(feats[~done])
+        amb_xr.append(featr[~done])
+        amb_t.append(s["nlos"][~done])
+    x, y = np.concatenate(xs), np.concatenate(ys)
+    if y.all() or not y.any():
+        raise RuntimeError(f"N={n}: the self-labelled training set has one class only ({y.size} rows)")
+    clf, info = train_classifier(x, y, seed=seed + n, quick=quick)
+    rf_info = {**info, "n_train": int(y.size), "nlos_share": float(y.mean())}
+    ax, at = np.concatenate(amb_x), np.concatenate(amb_t)
+    rf_rows.append({"N": n, "eval": "ambiguous", "model": "p4", **_acc(clf.predict(ax), at)})
+    clf2, st_info = self_train(clf, x, y, ax, seed=seed + 100 + n)
+    rf_info["self_training"] = st_info
+    rf_rows.append({"N": n, "eval": "ambiguous", "model": "selftrain", **_acc(clf2.predict(ax), at)})
+    x3 = np.nan_to_num(np.concatenate(xr))
+    clf3, info3 = train_classifier(x3, y, seed=seed + 300 + n, quick=quick)
+    rf_info["cir_resid"] = info3
+    rf_rows.append({"N": n, "eval": "ambiguous", "model": "cir_resid",
+                    **_acc(clf3.predict(np.nan_to_num(np.concatenate(amb_xr))), at)})
+    for q, s, amb, featr in protocol:  # P4's protocol: localization on the ambiguous epochs
+        if not amb.any():
+            continue
+        rng_a, nl_a, fa = s["ranges_m"][amb], s["nlos"][amb], featr[amb]
+        p1 = clf.predict(fa[..., :x.shape[1]].reshape(-1, x.shape[1])).reshape(nl_a.shape).astype(bool)
+        p3 = clf3.predict(np.nan_to_num(fa.reshape(-1, fa.shape[2]))).reshape(nl_a.shape).astype(bool)
+        ref = P4_TABLE_III.get((n, int(round(q * 100))), {})
+        peb = position_error_bound(anchors, grid[amb], sigma, mask=~nl_a)
+        for name, pos in (("none", no_mitigation(anchors, rng_a)[0]), ("p4", p4_mitigation(anchors, rng_a, p1)[0]),
+                          ("p4_cir_resid", p4_mitigation(anchors, rng_a, p3)[0])):
+            row = {"N": n, "Q": q, "method": name, "eval": "p4_protocol",
+                   **_stats(np.linalg.norm(pos - grid[amb], axis=1)), "peb_m": float(np.mean(peb[np.isfinite(peb)]))}
+            if name in ref:
+                row["p4_mean_m"], row["p4_std_m"] = ref[name]
+            loc_rows.append(row)
+    rx, ry = np.concatenate(reg_x), np.concatenate(reg_y)
+    reg = rf_regressor(rx, ry, seed=seed + 200 + n, quick=quick) if len(ry) >= 20 else None
+    nlos_std = float(np.std(ry - reg.predict(rx))) if reg is not None else 1.0
+    rf_info["regressor"] = {"n_train": int(len(ry)), "target_mean_m": float(ry.mean()) if len(ry) else None,
+                               "in_sample_std_m": nlos_std}
+    rxr = np.nan_to_num(np.concatenate(reg_xr))
+    reg3 = rf_regressor(rxr, ry, seed=seed + 400 + n, quick=quick) if len(ry) >= 20 else None
+    nlos_std3 = float(np.std(ry - reg3.predict(rxr))) if reg3 is not None else 1.0
+    # 3. held-out scene (other database half): classifier accuracy and localization
+    held_truth, held_pred, held_pred2, held_pred3 = [], [], [], []
+    for q, s in zip(qs, held_scenes, strict=True):
+        ft = db_test.features[s["db_index"]]
+        fx = ft.reshape(-1, x.shape[1])
+        pred = clf.predict(fx).reshape(s["nlos"].shape).astype(bool)
+        pred2 = clf2.predict(fx).reshape(s["nlos"].shape).astype(bool)
+        fr = np.concatenate([ft, residual_features(anchors, s["ranges_m"])], axis=2)
+        pred3 = clf3.predict(np.nan_to_num(fr.reshape(-1, fr.shape[2]))).reshape(s["nlos"].shape).astype(bool)
+        held_pred3.append(pred3.ravel())
+        flat_r = np.nan_to_num(fr.reshape(-1, fr.shape[2]))
+        err3 = reg3.predict(flat_r).reshape(s["nlos"].shape) if reg3 is not None else np.zeros(s["nlos"].shape)
+        err_pred = reg.predict(fx).reshape(s["nlos"].shape) if reg is not None else np.zeros(s["nlos"].shape)
+        held_truth.append(s["nlos"].ravel())
+        held_pred.append(pred.ravel())
+        held_pred2.append(pred2.ravel())
+        an = subset_residuals(anchors, s["ranges_m"])
+        peb = position_error_bound(anchors, grid, sigma, mask=~s["nlos"])
+        tags = grid
+        methods = {
+            "none": no_mitigation(anchors, s["ranges_m"])[0],
+            "los_only": los_only(anchors, s["ranges_m"], pred)[0],
+            "los_only_oracle": los_only(anchors, s["ranges_m"], s["nlos"])[0],
+            "chen": chen_weighted(anchors, s["ranges_m"], analysis=an)[0],
+            "p4": p4_mitigation(anchors, s["ranges_m"], pred, analysis=an)[0],
+            "p4_oracle": p4_mitigation(anchors, s["ranges_m"], s["nlos"], analysis=an)[0],
+            "p4_selftrain": p4_mitigation(anchors, s["ranges_m"], pred2, analysis=an)[0],
+            "p4_cir_resid": p4_mitigation(anchors, s["ranges_m"], pred3, analysis=an)[0],
+            "cir_resid_rfreg": corrected_localization(anchors, s["ranges_m"], pred3, err3,
+                                                      nlos_std_m=max(nlos_std3, sigma), los_std_m=sigma)[0],
+            "selftrain_rfreg": corrected_localization(anchors, s["ranges_m"], pred2, err_pred,
+                                                      nlos_std_m=max(nlos_std, sigma), los_std_m=sigma)[0],
+        }
+        ref = P4_TABLE_III.get((n, int(round(q * 100))), {})
+        for name, pos in methods.items():
+            err = np.linalg.norm(pos - tags, axis=1)
+            row = {"N": n, "Q": q, "method": name, "eval": "heldout_scene", **_stats(err),
+                   "peb_m": float(np.mean(peb[np.isfinite(peb)]))}
+            if name in ref:
+                row["p4_mean_m"], row["p4_std_m"] = ref[name]
+            loc_rows.append(row)
+    truth_all = np.concatenate(held_truth)
+    rf_rows.append({"N": n, "eval": "heldout_scene", "model": "p4", **_acc(np.concatenate(held_pred), truth_all)})
+    rf_rows.append({"N": n, "eval": "heldout_scene", "model": "selftrain", **_acc(np.concatenate(held_pred2), truth_all)})
+    rf_rows.append({"N": n, "eval": "heldout_scene", "model": "cir_resid", **_acc(np.concatenate(held_pred3), truth_all)})
+    return {"labelling": labelling, "rf": rf_rows, "localization": loc_rows, "bandwidth": bandwidth,
+            "rf_training": rf_info}
+
+
 def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.33, seed: int = 0,
-           quick: bool = False, progress: bool | None = None) -> dict[str, Any]:
+           quick: bool = False, progress: bool | None = None, scheduler=None) -> dict[str, Any]:
     """The P4 experiment on one database; returns the report section of that database.
+
+    ``scheduler`` (None, ``"local"``, an address or a dask Client; :mod:`uwbml.distributed`)
+    runs the anchor counts as units on a dask cluster: the same section but ``runtime_s``.
 
     Returns
     -------
@@ -162,139 +298,32 @@ def run_p4(db: MeasurementDatabase, *, ns=NS, qs=QS, grid_spacing_m: float = 0.3
         training scene whose residuals were ambiguous, for none / p4 / p4_cir_resid),
         ``database`` (summary), ``bandwidths``, ``runtime_s``.
     """
-    from tqdm.auto import tqdm
+    from ..distributed import map_units
 
     t0 = time.time()
     gen = as_generator(seed)
     db_train, db_test = db.split(gen)
     grid = p4_grid(grid_spacing_m)
     sigma = db.los_std_m
-    labelling, rf_rows, loc_rows, bandwidths, rf_info = [], [], [], {}, {}
-    for n in tqdm(ns, desc=f"P4 {db.name}", disable=None if progress is None else not progress, leave=False):
+    # the scenes of every N, drawn from the one generator in the order of the serial loop
+    # (development, training, held-out; cheap): the rest of an N depends on them and on fixed
+    # seeds only, so each N is a unit (uwbml.distributed) with the serial run's numbers
+    units = []
+    for n in ns:
         anchors = p4_anchors(n)
-        # 1. development scene -> h
-        dev = []
-        for q in (0.3, 0.5):
-            s = sample_links(db_train, anchors, grid, q, gen)
-            dev.append((subset_residuals(anchors, s["ranges_m"]).anchor_residual, s["nlos"]))
-        choice = choose_bandwidth(dev)
-        h = choice.h
-        bandwidths[n] = {"h": h, "score": choice.score,
-                         "curve": [{"h": t["h"], "score": t["score"],
-                                    "acc_balanced": [p["acc_balanced"] for p in t["per_set"]],
-                                    "classified_pct": [p["classified_pct"] for p in t["per_set"]]} for t in choice.table]}
-        # 2. training scene: labels (TABLE II) and the self-labelled training set
-        xs, ys, amb_x, amb_t, reg_x, reg_y, xr, amb_xr, reg_xr = [], [], [], [], [], [], [], [], []
-        protocol = []  # (q, sample, ambiguous-epoch mask, features with residuals) of P4's test set
-        for q in qs:
-            s = sample_links(db_train, anchors, grid, q, gen)
-            an = subset_residuals(anchors, s["ranges_m"])
-            labels, _ = kde_labels(an.anchor_residual, h)
-            sc = labelling_scores(labels, s["nlos"])
-            ref = P4_TABLE_II.get((n, int(round(q * 100))))
-            labelling.append({"N": n, "Q": q, **sc, "h": h,
-                              **({"p4_acc_los": ref[0], "p4_acc_nlos": ref[1], "p4_acc_balanced": ref[2],
-                                  "p4_classified_pct": ref[3]} if ref else {})})
-            if q == 0.0:
-                continue
-            feats = db_train.features[s["db_index"]]
-            featr = np.concatenate([feats, residual_features(anchors, s["ranges_m"])], axis=2)
-            tmask, target = nlos_error_targets(anchors, s["ranges_m"], labels)
-            reg_x.append(feats[tmask])
-            reg_xr.append(featr[tmask])
-            reg_y.append(target[tmask])
-            done = labels != LABEL_AMBIGUOUS
-            protocol.append((q, s, ~done.all(axis=1), featr))
-            xs.append(feats[done])
-            xr.append(featr[done])
-            ys.append(labels[done] == LABEL_NLOS)
-            amb_x.append(feats[~done])
-            amb_xr.append(featr[~done])
-            amb_t.append(s["nlos"][~done])
-        x, y = np.concatenate(xs), np.concatenate(ys)
-        if y.all() or not y.any():
-            raise RuntimeError(f"N={n}: the self-labelled training set has one class only ({y.size} rows)")
-        clf, info = train_classifier(x, y, seed=seed + n, quick=quick)
-        rf_info[n] = {**info, "n_train": int(y.size), "nlos_share": float(y.mean())}
-        ax, at = np.concatenate(amb_x), np.concatenate(amb_t)
-        rf_rows.append({"N": n, "eval": "ambiguous", "model": "p4", **_acc(clf.predict(ax), at)})
-        clf2, st_info = self_train(clf, x, y, ax, seed=seed + 100 + n)
-        rf_info[n]["self_training"] = st_info
-        rf_rows.append({"N": n, "eval": "ambiguous", "model": "selftrain", **_acc(clf2.predict(ax), at)})
-        x3 = np.nan_to_num(np.concatenate(xr))
-        clf3, info3 = train_classifier(x3, y, seed=seed + 300 + n, quick=quick)
-        rf_info[n]["cir_resid"] = info3
-        rf_rows.append({"N": n, "eval": "ambiguous", "model": "cir_resid",
-                        **_acc(clf3.predict(np.nan_to_num(np.concatenate(amb_xr))), at)})
-        for q, s, amb, featr in protocol:  # P4's protocol: localization on the ambiguous epochs
-            if not amb.any():
-                continue
-            rng_a, nl_a, fa = s["ranges_m"][amb], s["nlos"][amb], featr[amb]
-            p1 = clf.predict(fa[..., :x.shape[1]].reshape(-1, x.shape[1])).reshape(nl_a.shape).astype(bool)
-            p3 = clf3.predict(np.nan_to_num(fa.reshape(-1, fa.shape[2]))).reshape(nl_a.shape).astype(bool)
-            ref = P4_TABLE_III.get((n, int(round(q * 100))), {})
-            peb = position_error_bound(anchors, grid[amb], sigma, mask=~nl_a)
-            for name, pos in (("none", no_mitigation(anchors, rng_a)[0]), ("p4", p4_mitigation(anchors, rng_a, p1)[0]),
-                              ("p4_cir_resid", p4_mitigation(anchors, rng_a, p3)[0])):
-                row = {"N": n, "Q": q, "method": name, "eval": "p4_protocol",
-                       **_stats(np.linalg.norm(pos - grid[amb], axis=1)), "peb_m": float(np.mean(peb[np.isfinite(peb)]))}
-                if name in ref:
-                    row["p4_mean_m"], row["p4_std_m"] = ref[name]
-                loc_rows.append(row)
-        rx, ry = np.concatenate(reg_x), np.concatenate(reg_y)
-        reg = rf_regressor(rx, ry, seed=seed + 200 + n, quick=quick) if len(ry) >= 20 else None
-        nlos_std = float(np.std(ry - reg.predict(rx))) if reg is not None else 1.0
-        rf_info[n]["regressor"] = {"n_train": int(len(ry)), "target_mean_m": float(ry.mean()) if len(ry) else None,
-                                   "in_sample_std_m": nlos_std}
-        rxr = np.nan_to_num(np.concatenate(reg_xr))
-        reg3 = rf_regressor(rxr, ry, seed=seed + 400 + n, quick=quick) if len(ry) >= 20 else None
-        nlos_std3 = float(np.std(ry - reg3.predict(rxr))) if reg3 is not None else 1.0
-        # 3. held-out scene (other database half): classifier accuracy and localization
-        held_truth, held_pred, held_pred2, held_pred3 = [], [], [], []
-        for q in qs:
-            s = sample_links(db_test, anchors, grid, q, gen)
-            ft = db_test.features[s["db_index"]]
-            fx = ft.reshape(-1, x.shape[1])
-            pred = clf.predict(fx).reshape(s["nlos"].shape).astype(bool)
-            pred2 = clf2.predict(fx).reshape(s["nlos"].shape).astype(bool)
-            fr = np.concatenate([ft, residual_features(anchors, s["ranges_m"])], axis=2)
-            pred3 = clf3.predict(np.nan_to_num(fr.reshape(-1, fr.shape[2]))).reshape(s["nlos"].shape).astype(bool)
-            held_pred3.append(pred3.ravel())
-            flat_r = np.nan_to_num(fr.reshape(-1, fr.shape[2]))
-            err3 = reg3.predict(flat_r).reshape(s["nlos"].shape) if reg3 is not None else np.zeros(s["nlos"].shape)
-            err_pred = reg.predict(fx).reshape(s["nlos"].shape) if reg is not None else np.zeros(s["nlos"].shape)
-            held_truth.append(s["nlos"].ravel())
-            held_pred.append(pred.ravel())
-            held_pred2.append(pred2.ravel())
-            an = subset_residuals(anchors, s["ranges_m"])
-            peb = position_error_bound(anchors, grid, sigma, mask=~s["nlos"])
-            tags = grid
-            methods = {
-                "none": no_mitigation(anchors, s["ranges_m"])[0],
-                "los_only": los_only(anchors, s["ranges_m"], pred)[0],
-                "los_only_oracle": los_only(anchors, s["ranges_m"], s["nlos"])[0],
-                "chen": chen_weighted(anchors, s["ranges_m"], analysis=an)[0],
-                "p4": p4_mitigation(anchors, s["ranges_m"], pred, analysis=an)[0],
-                "p4_oracle": p4_mitigation(anchors, s["ranges_m"], s["nlos"], analysis=an)[0],
-                "p4_selftrain": p4_mitigation(anchors, s["ranges_m"], pred2, analysis=an)[0],
-                "p4_cir_resid": p4_mitigation(anchors, s["ranges_m"], pred3, analysis=an)[0],
-                "cir_resid_rfreg": corrected_localization(anchors, s["ranges_m"], pred3, err3,
-                                                          nlos_std_m=max(nlos_std3, sigma), los_std_m=sigma)[0],
-                "selftrain_rfreg": corrected_localization(anchors, s["ranges_m"], pred2, err_pred,
-                                                          nlos_std_m=max(nlos_std, sigma), los_std_m=sigma)[0],
-            }
-            ref = P4_TABLE_III.get((n, int(round(q * 100))), {})
-            for name, pos in methods.items():
-                err = np.linalg.norm(pos - tags, axis=1)
-                row = {"N": n, "Q": q, "method": name, "eval": "heldout_scene", **_stats(err),
-                       "peb_m": float(np.mean(peb[np.isfinite(peb)]))}
-                if name in ref:
-                    row["p4_mean_m"], row["p4_std_m"] = ref[name]
-                loc_rows.append(row)
-        truth_all = np.concatenate(held_truth)
-        rf_rows.append({"N": n, "eval": "heldout_scene", "model": "p4", **_acc(np.concatenate(held_pred), truth_all)})
-        rf_rows.append({"N": n, "eval": "heldout_scene", "model": "selftrain", **_acc(np.concatenate(held_pred2), truth_all)})
-        rf_rows.append({"N": n, "eval": "heldout_scene", "model": "cir_resid", **_acc(np.concatenate(held_pred3), truth_all)})
+        dev = [sample_links(db_train, anchors, grid, q, gen) for q in (0.3, 0.5)]
+        train = [sample_links(db_train, anchors, grid, q, gen) for q in qs]
+        held = [sample_links(db_test, anchors, grid, q, gen) for q in qs]
+        units.append((n, dev, train, held))
+    job = {"db_train": db_train, "db_test": db_test, "grid": grid, "sigma": sigma, "qs": tuple(qs), "seed": seed,
+           "quick": quick}
+    parts = map_units(_p4_anchor_count, units, scheduler=scheduler, shared=job, progress=progress,
+                      desc=f"P4 {db.name}", unit="N")
+    labelling = [r for part in parts for r in part["labelling"]]
+    rf_rows = [r for part in parts for r in part["rf"]]
+    loc_rows = [r for part in parts for r in part["localization"]]
+    bandwidths = {u[0]: part["bandwidth"] for u, part in zip(units, parts, strict=True)}
+    rf_info = {u[0]: part["rf_training"] for u, part in zip(units, parts, strict=True)}
     return {
         "database": {**db.summary(), "train_half": int(len(db_train)), "test_half": int(len(db_test))},
         "grid_points": int(len(grid)),

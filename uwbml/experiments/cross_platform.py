@@ -38,7 +38,7 @@ from ..evaluation.report import Report
 __all__ = ["Config", "run", "shipped_experiment", "summary"]
 
 #: the keys of :class:`Config` itself; any other top-level key is a section of the experiment YAML
-_OWN = ("experiment", "progress")
+_OWN = ("experiment", "progress", "scheduler")
 
 
 def shipped_experiment() -> CrossPlatformConfig:
@@ -50,7 +50,7 @@ def shipped_experiment() -> CrossPlatformConfig:
 
 
 class Config(BaseModel):
-    """The cross-platform experiment YAML (``experiment``) and the progress bars."""
+    """The cross-platform experiment YAML (``experiment``), the progress bars and the scheduler."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -59,6 +59,8 @@ class Config(BaseModel):
         description="the experiment (a mapping, or the path of an experiment YAML; "
                     "default configs/experiments/cross_platform.yaml)")
     progress: bool = Field(True, description="tqdm progress bars")
+    scheduler: str | None = Field(None, description="run the fits on a dask cluster: 'local', 'local:N' or a "
+                                                     "scheduler address (uwbml[dask]; same report; docs/scaling.md)")
 
     @model_validator(mode="before")
     @classmethod
@@ -96,7 +98,7 @@ def run(cfg: Config, out: Path, quick: bool = False) -> Report:
     out.mkdir(parents=True, exist_ok=True)
     path = out / "experiment.yaml"
     path.write_text(yaml.safe_dump(cfg.experiment.model_dump(mode="json"), sort_keys=False))
-    run_evaluation(path, out, quick=quick, progress=cfg.progress)
+    run_evaluation(path, out, quick=quick, progress=cfg.progress, scheduler=cfg.scheduler)
     return written_report("cross_platform", out)
 
 

@@ -51,6 +51,9 @@ class Config(BaseModel):
     data_root: str | None = Field(None, description="data root for kolakowski2018 and Hanyang 2025 "
                                                     "(default: UWBML_DATA or ../shared/datasets)")
     hanyang: bool = Field(True, description="run the Hanyang 2025 dynamic comparison (skipped when its data are absent)")
+    scheduler: str | None = Field(None, description="run the anchor counts of each database on a dask cluster: 'local', "
+                                                     "'local:N' or a scheduler address (uwbml[dask]; same report; "
+                                                     "docs/scaling.md)")
 
     @field_validator("databases", mode="before")
     @classmethod
@@ -109,17 +112,20 @@ def markdown(rep: dict) -> str:
 
 def run(cfg: Config, out: Path, quick: bool = False) -> Report:
     """Every database of ``cfg.databases``, then the Hanyang comparison; the figures are written here."""
+    from ..distributed import executor
     from ..evaluation.p4 import p4_figures, run_p4
     from ..reporting import write_json
 
     t0 = time.time()
     rep: dict[str, Any] = {"quick": quick, "seed": cfg.seed, "databases": {}}
-    for key in cfg.databases:
-        db = load_database(key, quick=quick, seed=cfg.seed, root=cfg.data_root)
-        if db is None:
-            rep["databases"][key] = {"skipped": f"{key} not under the data root"}
-            continue
-        rep["databases"][key] = run_p4(db, grid_spacing_m=1.0 if quick else 0.33, seed=cfg.seed, quick=quick)
+    with executor(cfg.scheduler) as ex:  # one cluster for every database
+        for key in cfg.databases:
+            db = load_database(key, quick=quick, seed=cfg.seed, root=cfg.data_root)
+            if db is None:
+                rep["databases"][key] = {"skipped": f"{key} not under the data root"}
+                continue
+            rep["databases"][key] = run_p4(db, grid_spacing_m=1.0 if quick else 0.33, seed=cfg.seed, quick=quick,
+                                           scheduler=ex.client)
     if cfg.hanyang:
         from ..evaluation.hanyang_dynamic import hanyang_dynamic_comparison
 

@@ -37,7 +37,13 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ..errors import ConfigError, DataValidationError, InvalidValueError, SchemaError
+from ..errors import (
+    ConfigError,
+    DataValidationError,
+    InvalidTypeError,
+    InvalidValueError,
+    SchemaError,
+)
 from .schema import CONTRACT_VERSION, check_columns, to_arrow_table, validated_table
 
 try:  # POSIX: serialise manifest updates from several processes
@@ -51,6 +57,7 @@ __all__ = [
     "write_parquet",
     "read_parquet",
     "ShardWriter",
+    "BackgroundShardWriter",
     "read_manifest",
     "iter_shards",
     "read_dataset",
@@ -311,7 +318,7 @@ def _json_normal(value: Any, what: str) -> Any:
     try:
         return json.loads(json.dumps(value, sort_keys=True, allow_nan=False))
     except (TypeError, ValueError) as exc:
-        raise TypeError(
+        raise InvalidTypeError(
             f"{what} must be JSON-serialisable (str, numbers, lists, dicts): {exc}"
         ) from None
 
@@ -329,7 +336,7 @@ def _seed_record(seed: Any) -> Any:
         return {"entropy": entropy, "spawn_key": [int(k) for k in seed.spawn_key]}
     if isinstance(seed, Sequence) and not isinstance(seed, str):
         return [int(s) for s in seed]
-    raise TypeError(
+    raise InvalidTypeError(
         f"seed must be an int, a sequence of ints, a SeedSequence or None; got {type(seed).__name__}"
     )
 
@@ -340,7 +347,7 @@ def _skipped_record(skipped: Mapping[str, int] | None) -> dict[str, int]:
     out = {}
     for reason, count in skipped.items():
         if not isinstance(reason, str) or not reason:
-            raise TypeError(f"skipped reasons must be non-empty strings, got {reason!r}")
+            raise InvalidTypeError(f"skipped reasons must be non-empty strings, got {reason!r}")
         if int(count) != count or count < 0:
             raise InvalidValueError(f"skipped[{reason!r}] must be a non-negative int, got {count!r}")
         out[reason] = int(count)
@@ -603,6 +610,116 @@ class ShardWriter:
             shards[index] = entry
             self._store(shards)
         return entry
+
+
+class BackgroundShardWriter:
+    """Write the shards of a :class:`ShardWriter` on background threads.
+
+    :meth:`submit` hands a shard over and returns at once (it waits only
+    while ``max_pending`` shards are still being written, which bounds the
+    memory held), so the caller computes the next shard while this one is
+    validated, compressed, written and hashed (pyarrow and hashlib release
+    the GIL).  The files and the manifest are byte for byte those of
+    :meth:`ShardWriter.write_shard` called in turn: each shard is written by
+    that method, the manifest lists its entries by index.
+
+    Parameters
+    ----------
+    writer : ShardWriter
+    threads : int
+        Shards written at the same time (>= 1).
+    max_pending : int, optional
+        Shards submitted but not yet written (default ``threads + 1``).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from uwbml.io import ShardWriter, read_dataset
+    >>> from uwbml.io.parquet import BackgroundShardWriter
+    >>> from uwbml.io.testing import make_frame
+    >>> writer = ShardWriter(tempfile.mkdtemp(), dataset_name="demo", meta={"seed": 0}, n_shards=3)
+    >>> with BackgroundShardWriter(writer, threads=2) as background:
+    ...     for i in range(3):
+    ...         background.submit(i, make_frame(2, rng=i), seed=i)
+    >>> len(read_dataset(writer.out_dir))
+    48
+    """
+
+    def __init__(self, writer: ShardWriter, *, threads: int = 1, max_pending: int | None = None) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+        from threading import BoundedSemaphore
+
+        if int(threads) != threads or threads < 1:
+            raise InvalidValueError(f"threads must be an int >= 1, got {threads!r}")
+        max_pending = int(threads) + 1 if max_pending is None else max_pending
+        if int(max_pending) != max_pending or max_pending < 1:
+            raise InvalidValueError(f"max_pending must be an int >= 1, got {max_pending!r}")
+        self.writer = writer
+        self._pool = ThreadPoolExecutor(max_workers=int(threads), thread_name_prefix="uwbml-shard")
+        self._slots = BoundedSemaphore(int(max_pending))
+        self._futures: list = []
+        self._closed = False
+
+    def submit(
+        self,
+        index: int,
+        df: pd.DataFrame | pa.Table,
+        *,
+        seed: int | Sequence[int] | np.random.SeedSequence | None = None,
+        skipped: Mapping[str, int] | None = None,
+    ) -> None:
+        """Queue shard ``index`` (arguments of :meth:`ShardWriter.write_shard`).
+
+        Raises
+        ------
+        InvalidValueError
+            The writer is closed.
+        Exception
+            The error of an earlier shard whose write failed (raised here so a
+            long run stops at the first bad shard, not at :meth:`close`).
+        """
+        if self._closed:
+            raise InvalidValueError("BackgroundShardWriter.submit after close()")
+        self._raise_failed()
+        self._slots.acquire()
+        try:
+            fut = self._pool.submit(self.writer.write_shard, index, df, seed=seed, skipped=skipped)
+        except BaseException:
+            self._slots.release()
+            raise
+        fut.add_done_callback(lambda _: self._slots.release())
+        self._futures.append(fut)
+
+    def _raise_failed(self) -> None:
+        for fut in self._futures:
+            if fut.done() and fut.exception() is not None:
+                raise fut.exception()
+
+    def close(self) -> list[dict[str, Any]]:
+        """Wait for every submitted shard; return their manifest entries in submission order.
+
+        Raises the first error of a failed shard (the others are still waited for).
+        """
+        if not self._closed:
+            self._closed = True
+            self._pool.shutdown(wait=True)
+        entries = []
+        for fut in self._futures:
+            exc = fut.exception()
+            if exc is not None:
+                raise exc
+            entries.append(fut.result())
+        return entries
+
+    def __enter__(self) -> BackgroundShardWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:  # the caller failed: finish what was handed over, keep the caller's error
+            self._closed = True
+            self._pool.shutdown(wait=True)
 
 
 def _shard_entries(directory: Path, verify: bool) -> list[tuple[Path, dict[str, Any]]]:

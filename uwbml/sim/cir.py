@@ -171,8 +171,8 @@ def render_cir_window(
     # long axis last keeps numpy's inner loops long.
     pad_n = width + 2 * W
     at = row * pad_n + (base.astype(np.intp) + 1 - first)  # flat padded index of tap j = 0
-    env = np.take(np.ascontiguousarray(_pulse_table(device, W).T), qf, axis=1)  # (2W, rays) at taps base-W+1+j
     if kind == "rf_real":
+        env = np.take(_pulse_table_t(device, W), qf, axis=1)  # (2W, rays) at taps base-W+1+j
         dt = np.take(np.ascontiguousarray(table_dt(device, W).T), qf, axis=1)  # time offsets (s) of the same taps
         vals = env * np.cos(np.float32(2 * np.pi * fc) * dt + np.angle(g).astype(np.float32))
         vals *= np.abs(g).astype(np.float32)
@@ -183,10 +183,15 @@ def render_cir_window(
         cycles -= np.floor(cycles)
         theta = (2 * np.pi * cycles).astype(np.float32)
         a = np.empty(len(theta), dtype=np.complex64)
-        a.real = np.cos(theta)
-        a.imag = -np.sin(theta)
+        np.cos(theta, out=a.real)
+        np.sin(theta, out=a.imag)
+        np.negative(a.imag, out=a.imag)
         a *= g.astype(np.complex64)
-        vals = env * a
+        # the pulse table as complex64 (a real pulse: env + 0j), gathered and rotated in place:
+        # the same complex64 product the real table times ``a`` gives, without the float32 ->
+        # complex64 cast of every (2W, rays) element
+        vals = np.take(_pulse_table_c(device, W), qf, axis=1)
+        vals *= a
     buf = np.zeros(n * pad_n, dtype=dtype)
     for j in range(2 * W):  # tap j of every ray: the same indices into a shifted view
         np.add.at(buf[j:], at, vals[j])
@@ -216,6 +221,27 @@ def _tables(device: DeviceProfile, W: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _pulse_table(device: DeviceProfile, W: int) -> np.ndarray:
     return _tables(device, W)[0]
+
+
+_LAYOUTS: dict[tuple, np.ndarray] = {}
+
+
+def _pulse_table_t(device: DeviceProfile, W: int) -> np.ndarray:
+    """:func:`_pulse_table` transposed, C-contiguous: (2W, steps), one row per tap offset."""
+    return _layout(device, W, "t")
+
+
+def _pulse_table_c(device: DeviceProfile, W: int) -> np.ndarray:
+    """:func:`_pulse_table_t` as complex64 (a real pulse gets a zero imaginary part)."""
+    return _layout(device, W, "c")
+
+
+def _layout(device: DeviceProfile, W: int, which: str) -> np.ndarray:
+    key = (device.cir_period_s, device.pulse_sigma_s, W, device.pulse_template, which)
+    if key not in _LAYOUTS:
+        t = np.ascontiguousarray(_pulse_table(device, W).T)
+        _LAYOUTS[key] = t if which == "t" else t.astype(np.complex64)
+    return _LAYOUTS[key]
 
 
 def table_dt(device: DeviceProfile, W: int) -> np.ndarray:
@@ -356,12 +382,10 @@ def detect_first_path(
     # looked for in that window only (gathered, not masked over the whole buffer)
     back = int(round(cfg.back_search_ns / device.cir_period_ns))
     start = np.maximum(peak_idx - back, 1)
-    cols = start[:, None] + np.arange(back + 1)
-    win = np.take_along_axis(stat, np.minimum(cols, taps_n - 1), axis=1)
-    above = (win >= thr[:, None]) & (cols <= peak_idx[:, None])
-    detected = above.any(axis=1)
-    le = np.where(detected, start + np.argmax(above, axis=1), peak_idx)
     r = np.arange(n)
+    above, w0 = _back_window_above(stat, r, start, peak_idx, thr, back + 1)
+    detected = above.any(axis=1)
+    le = np.where(detected, w0 + np.argmax(above, axis=1), peak_idx)
     s1 = stat[r, le]
     s0 = stat[r, np.maximum(le - 1, 0)]
     # fractional crossing between the last sample under and the first over the threshold.
@@ -388,6 +412,29 @@ def detect_first_path(
         noise_mean=mu,
         detected=detected & (peak >= mu + cfg.noise_threshold_multiple * sd),
     )
+
+
+def _back_window_above(stat, r, start, peak_idx, thr, wlen):
+    """Where ``stat`` reaches ``thr`` in ``[start, peak_idx]`` of each row, on a window of ``wlen`` taps.
+
+    Returns ``(above, w0)``: ``above[i, k]`` is ``stat[i, w0[i] + k] >= thr[i]``
+    for the taps ``w0[i] + k`` inside ``[start[i], peak_idx[i]]`` (False
+    elsewhere), ``w0`` the window starts (``start`` moved back so the window
+    ends inside the buffer; ``peak_idx - start < wlen``).  The windows are
+    copied out of a strided view, one contiguous slice per row.
+    """
+    taps_n = stat.shape[1]
+    k = np.arange(wlen)
+    if taps_n < wlen:  # a buffer shorter than the back search: gather tap by tap
+        cols = start[:, None] + k
+        win = np.take_along_axis(stat, np.minimum(cols, taps_n - 1), axis=1)
+        return (win >= thr[:, None]) & (cols <= peak_idx[:, None]), start
+    w0 = np.minimum(start, taps_n - wlen)
+    win = np.lib.stride_tricks.sliding_window_view(stat, wlen, axis=1)[r, w0]
+    above = win >= thr[:, None]
+    above &= k >= (start - w0)[:, None]
+    above &= k <= (peak_idx - w0)[:, None]
+    return above, w0
 
 
 def energy_samples(tones: list[np.ndarray]) -> np.ndarray:

@@ -7,6 +7,7 @@ per shard (seeded by ``(seed, device, shard index)``) and resumable.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -16,9 +17,11 @@ import numpy as np
 import pyarrow as pa
 
 from ..channel.link import LinkChannel, check_distances, propagate
+from ..channel.obstacles import load_materials
 from ..channel.pathloss import SPEED_OF_LIGHT_M_S
 from ..devices import DeviceProfile, get_device
-from ..errors import SimulationError
+from ..distributed import worker_threads
+from ..errors import ConfigError, SimulationError
 from ..rng import RNGLike, as_generator, child_seed, noise_backend
 from .accumulator import (
     accumulator_planes,
@@ -46,6 +49,7 @@ from .cir import (
 from .config import SimulationConfig
 from .effects import apply_effects, build_effects
 from .empirical import draw_range_errors
+from .heap import retain_freed_heap
 from .links import LinkBatch
 
 __all__ = ["SimResult", "simulate_links", "expand_repeats", "scene_batch", "run_simulation"]
@@ -137,7 +141,8 @@ def _tail_sums(values: np.ndarray, start: np.ndarray) -> np.ndarray:
 def _diag_column(device: DeviceProfile, quantities: dict[str, np.ndarray], n: int) -> pa.Array:
     specs = [s for s in device.diagnostics if s.quantity in quantities]
     k = len(specs)
-    keys = pa.array(np.tile(np.array([s.name for s in specs], dtype=object), n), type=pa.string())
+    # the k names repeated per row, gathered by index in Arrow (10x a tiled object array)
+    keys = pa.array([s.name for s in specs], type=pa.string()).take(pa.array(np.tile(np.arange(k), n)))
     vals = np.stack([quantities[s.quantity] for s in specs], axis=1).astype(np.float64).ravel() if k else np.zeros(0)
     offsets = pa.array(np.arange(n + 1, dtype=np.int32) * k, type=pa.int32())
     return pa.MapArray.from_arrays(offsets, keys, pa.array(vals, type=pa.float64()))
@@ -155,11 +160,11 @@ def _base_columns(links: LinkBatch, device: DeviceProfile, dataset: str) -> dict
     n = len(links)
     d = links.true_distance_m
     return {
-        "dataset": pa.array(np.full(n, dataset, dtype=object), type=pa.string()),
+        "dataset": pa.repeat(pa.scalar(dataset, pa.string()), n),
         "session": pa.array(links.session.astype(object), type=pa.string()),
         "epoch": pa.array(links.epoch.astype(np.int64)),
         "time_s": pa.array(links.time_s.astype(np.float64)),
-        "device": pa.array(np.full(n, device.id, dtype=object), type=pa.string()),
+        "device": pa.repeat(pa.scalar(device.id, pa.string()), n),
         "anchor_id": pa.array(links.anchor_id.astype(object), type=pa.string()),
         "anchor_x_m": pa.array(links.anchor_pos_m[:, 0]),
         "anchor_y_m": pa.array(links.anchor_pos_m[:, 1]),
@@ -292,6 +297,9 @@ def _default_threads() -> int:
 def _simulate_cir(links, dev, rng, cfg, effects, repeats, interval_s, dataset, materials=None, n_threads=None) -> SimResult:
     """CIR mode: blocks of links through :func:`_cir_block`, then effects and the table."""
     check_distances(links.true_distance_m)  # before the blocks, so the row named is the batch's
+    retain_freed_heap()  # the blocks' temporaries reuse freed pages instead of faulting in new ones
+    if not materials:  # resolved once for all blocks (what propagate would load for each)
+        materials = load_materials(cfg.channel.materials_file)
     rows, src = expand_repeats(links, repeats, interval_s)
     n = len(rows)
     per_block = max(1, BLOCK_ROWS // repeats)  # links per block
@@ -306,7 +314,7 @@ def _simulate_cir(links, dev, rng, cfg, effects, repeats, interval_s, dataset, m
         a, b = blocks[k]
         rs = slice(a * repeats, b * repeats)
         return _cir_block(
-            links.take(np.arange(a, b)), dev, streams[k], cfg, materials, repeats,
+            links.take(slice(a, b)), dev, streams[k], cfg, materials, repeats,
             None if cir_re is None else cir_re[rs], None if cir_im is None else cir_im[rs],
         )
 
@@ -461,7 +469,7 @@ def _cir_block(links, dev, rng, cfg, materials, repeats, cir_re, cir_im):
         clean_peak = _row_max(energy_samples(clean_r))
         snr_db = 10 * np.log10(np.maximum(clean_peak, 1e-300) / noise_power_mw(dev))
     else:
-        clean_peak = _row_max(np.abs(clean_r))
+        clean_peak = peak_r  # the noiseless CIR is not changed by the noise or the detection
         # squared after the log: a floor of 1e-300 would underflow to 0 when squared
         noise_mw = noise_power_mw(dev) if row_sd is None else 2.0 * np.square(row_sd.astype(float))
         snr_db = 20 * np.log10(np.maximum(clean_peak, 1e-150)) - 10 * np.log10(noise_mw)
@@ -648,7 +656,61 @@ def scene_batch(cfg: SimulationConfig, rng: RNGLike = None) -> LinkBatch:
     return links
 
 
-def run_simulation(cfg: SimulationConfig, out_dir: str | Path, *, progress: bool = True) -> dict:
+@dataclass(frozen=True)
+class _ShardJob:
+    """What every shard of one :func:`run_simulation` shares (sent once to each dask worker)."""
+
+    cfg: SimulationConfig
+    effects: list
+    writer: object  # the client's ShardWriter: workers write through it, never re-open the folder
+    noise_backend: str
+
+
+class _QueuedWrites:
+    """The writer side of a :class:`_ShardJob` in a serial run: shards go to a background
+    writer (:class:`~uwbml.io.parquet.BackgroundShardWriter`), the same files and manifest."""
+
+    def __init__(self, background):
+        self.background = background
+
+    def has_shard(self, index: int) -> bool:
+        return self.background.writer.has_shard(index)
+
+    def write_shard(self, index, table, *, seed=None, skipped=None) -> None:
+        self.background.submit(index, table, seed=seed, skipped=skipped)  # its entry: in the manifest
+
+
+def _simulate_shard(job: _ShardJob, unit: tuple[int, str, int, LinkBatch]) -> dict | None:
+    """Shard ``unit = (index, device, chunk, links)`` of ``job``, written; its manifest entry.
+
+    Seeded by ``(seed, device, chunk)`` only, so it is the same bytes in any process and in
+    any order.  A shard already written (the retry of a unit whose worker died after the
+    write) is left as it is.
+    """
+    i, dev_id, k, links = unit
+    cfg = job.cfg
+    if noise_backend() != job.noise_backend:
+        raise ConfigError(f"this process resolves the noise backend to {noise_backend()!r}, the run to "
+                          f"{job.noise_backend!r} (recorded in the manifest): the shards would differ. Give "
+                          "every dask worker the same extras (torch) and UWBML_NOISE_BACKEND as the client")
+    if job.writer.has_shard(i):
+        return None
+    seed = child_seed(cfg.seed, dev_id, k)
+    res = simulate_links(
+        links,
+        dev_id,
+        as_generator(seed),
+        config=cfg,
+        effects=job.effects,
+        repeats=cfg.repeats,
+        interval_s=0.2,
+        dataset="sim",
+        n_threads=worker_threads(),
+    )
+    return job.writer.write_shard(i, res.table, seed=[int(x) for x in seed.entropy] if isinstance(seed.entropy, list) else int(seed.entropy), skipped=res.skipped)
+
+
+def run_simulation(cfg: SimulationConfig, out_dir: str | Path, *, progress: bool = True, scheduler=None) -> dict:
     """Simulate a configured run into sharded parquet under ``out_dir``.
 
     Work is split into shards of about ``cfg.shard_rows`` rows per device;
@@ -656,53 +718,69 @@ def run_simulation(cfg: SimulationConfig, out_dir: str | Path, *, progress: bool
     can resume (existing valid shards are skipped) and shards can be
     generated in any order or process.
 
+    Parameters
+    ----------
+    cfg : SimulationConfig
+    out_dir : str or path-like
+        Dataset folder (new, or a run of the same config to resume).  With a
+        ``scheduler`` every worker writes its shards there: on several machines it must
+        be a shared filesystem with ``flock`` (docs/scaling.md).
+    progress : bool
+        A tqdm bar (measurements) on stderr.
+    scheduler : None, "local", "local:N", address or distributed.Client
+        Where the shards run (:mod:`uwbml.distributed`): None in this process; otherwise
+        on a dask cluster, one shard per unit.  The dataset is byte-identical either way.
+
     Returns
     -------
     dict
         The manifest.
     """
-    from tqdm.auto import tqdm
-
+    from ..distributed import executor
     from ..io import ShardWriter
+    from ..io.parquet import BackgroundShardWriter
 
     links = scene_batch(cfg, child_seed(cfg.seed, "scene"))
-    interval = 0.2
     links_per_shard = max(1, cfg.shard_rows // cfg.repeats)
     n_chunks = int(np.ceil(len(links) / links_per_shard))
     plan = [(dev, k) for dev in cfg.devices for k in range(n_chunks)]
+    backend = noise_backend()
     writer = ShardWriter(
         out_dir,
         dataset_name=cfg.name,
         # the noise backend changes the noise draws (not the rest): recorded, and a resume on
         # another backend is refused by the writer (its meta differs)
-        meta={"config": cfg.model_dump(mode="json"), "noise_backend": noise_backend()},
+        meta={"config": cfg.model_dump(mode="json"), "noise_backend": backend},
         n_shards=len(plan),
     )
+
+    def chunk(k: int) -> slice:
+        return slice(k * links_per_shard, min(len(links), (k + 1) * links_per_shard))
+
     try:
+        todo = [(i, dev, k) for i, (dev, k) in enumerate(plan) if not writer.has_shard(i)]
+        done_meas = sum((chunk(k).stop - chunk(k).start) * cfg.repeats for _, k in plan) - sum(
+            (chunk(k).stop - chunk(k).start) * cfg.repeats for _, _, k in todo)
         effects = build_effects(list(cfg.effects))
-        bar = tqdm(total=len(cfg.devices) * len(links) * cfg.repeats, unit="meas", disable=not progress, desc=f"simulate {cfg.name}")
-        for i, (dev_id, k) in enumerate(plan):
-            sl = slice(k * links_per_shard, min(len(links), (k + 1) * links_per_shard))
-            if writer.has_shard(i):
-                bar.update((sl.stop - sl.start) * cfg.repeats)
-                continue
-            seed = child_seed(cfg.seed, dev_id, k)
-            res = simulate_links(
-                links.take(np.arange(sl.start, sl.stop)),
-                dev_id,
-                as_generator(seed),
-                config=cfg,
-                effects=effects,
-                repeats=cfg.repeats,
-                interval_s=interval,
-                dataset="sim",
-            )
-            writer.write_shard(i, res.table, seed=[int(x) for x in seed.entropy] if isinstance(seed.entropy, list) else int(seed.entropy), skipped=res.skipped)
-            bar.update((sl.stop - sl.start) * cfg.repeats)
+        # the links of a shard travel with its unit (a generator: only the shards in flight exist)
+        units = ((i, dev, k, links.take(np.arange(chunk(k).start, chunk(k).stop))) for i, dev, k in todo)
+        with executor(scheduler) as ex, contextlib.ExitStack() as writes:
+            if ex.distributed:  # each worker writes its own shards (through the pickled writer)
+                job = _ShardJob(cfg, effects, writer, backend)
+            else:  # shard k is compressed, written and hashed on a thread while shard k+1 is computed
+                background = writes.enter_context(BackgroundShardWriter(writer, threads=1, max_pending=1))
+                job = _ShardJob(cfg, effects, _QueuedWrites(background), backend)
+            ex.map(_simulate_shard, units, shared=job, progress=progress, desc=f"simulate {cfg.name}", unit="meas",
+                   weights=[(chunk(k).stop - chunk(k).start) * cfg.repeats for _, _, k in todo], initial=done_meas,
+                   total=len(cfg.devices) * len(links) * cfg.repeats)
+        manifest = writer.manifest
+        missing = sorted(set(range(len(plan))) - {int(e["index"]) for e in manifest["shards"]})
+        if missing:  # every unit returned: a shard that is not listed was taken out under us
+            raise SimulationError(f"{out_dir}: shards {missing[:10]} are not in the manifest after the run wrote "
+                                  "them (another process writing into the same folder?); rerun to redo them")
     except BaseException:
         # nothing written: leave no manifest that would block the corrected rerun on this folder
         # (written shards stay, and a rerun resumes after them)
         writer.discard_if_empty()
         raise
-    bar.close()
-    return writer.manifest
+    return manifest
