@@ -25,9 +25,12 @@ $(DEV_STAMP): $(STAMP)
 demo: $(STAMP)
 	$(BIN)/uwbml demo --out $(OUT)
 
-# the suite, then the wheel installed with the core only in a fresh venv (tools/wheel_test.sh)
+# the suite on TEST_WORKERS processes (pytest-xdist; a test file stays on one process, so its
+# module fixtures are built once; BLAS / OpenMP / torch one thread each, the processes are the
+# parallelism), then the wheel installed with the core only in a fresh venv (tools/wheel_test.sh)
+TEST_WORKERS ?= 2
 test: $(DEV_STAMP)
-	$(BIN)/python -m pytest -q
+	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 	bash tools/wheel_test.sh $(BIN)/python
 
 wheel-test: $(DEV_STAMP)
