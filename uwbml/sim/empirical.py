@@ -195,6 +195,15 @@ def error_distribution(
     if fit is None:
         have = [f for f in ("gaussian", "burr", "lognormal") if getattr(fits, f) is not None]
         raise SimulationError(f"condition {condition!r} has no {family!r} fit; it has {have}")
+    return _frozen_of(fit)
+
+
+@lru_cache(maxsize=256)
+def _frozen_of(fit: GaussianFit | BurrFit | LognormalFit):
+    """``fit.frozen()``, once per fit: a scipy frozen distribution costs ~0.2 ms to build (it
+    instantiates its distribution class, docstring formatting included), more than its draws for
+    an environment reset.  The fits are frozen models, so equal fits share one; a frozen
+    distribution keeps no state between draws (they come from the ``random_state`` given)."""
     return fit.frozen()
 
 
