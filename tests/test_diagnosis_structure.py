@@ -11,7 +11,7 @@ from conftest import require_data
 from sklearn.model_selection import KFold
 
 from uwbml.diagnosis import rank_covariates
-from uwbml.diagnosis.structure import MIN_R2, _codes, _oos_r2
+from uwbml.diagnosis.structure import MIN_R2, _codes, _oos_r2, _oos_r2_many, _variants
 
 NOISE_STD_M = 0.05
 ANCHOR_OFFSET_M = {"A0": 0.15, "A1": -0.15, "A2": 0.05, "A3": -0.05}
@@ -230,3 +230,22 @@ def test_spatial_and_change_point_structure():
     r = _ranked(df, np.where((df.anchor_id == "A2").to_numpy() & (t_in > 20.0), 0.12, 0.0))
     cp = r.loc[("change_point", "time_in_session_s", "anchor_id")]
     assert cp["explains"] and cp["gain_over_parts"] > 0.05
+
+
+def test_permutation_nulls_at_once_equal_one_by_one_bit_for_bit():
+    # the batched null (_oos_r2_many) must give each permutation exactly _oos_r2's value
+    rng = np.random.default_rng(3)
+    n = 1500
+    c = rng.integers(0, 9, n)
+    y = rng.normal(size=n) + 0.3 * (c == 2)
+    folds = []
+    for tr, te in KFold(5, shuffle=True, random_state=0).split(y):
+        train = np.zeros(n, bool)
+        train[tr] = True
+        folds.append((train, te))
+    codes = [(c, 11) for _ in folds]  # two codes never used: empty bins
+    perms = [rng.permutation(n) for _ in range(20)]
+    one_by_one = [_oos_r2(codes, y, folds, None)] + [_oos_r2(codes, y, folds, p) for p in perms]
+    at_once = _oos_r2_many(_variants(codes, perms), y, folds)
+    assert at_once.tolist() == one_by_one
+    assert one_by_one[0] > np.quantile(one_by_one[1:], 0.95)  # the code-2 offset is found, the nulls are not

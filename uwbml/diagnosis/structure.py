@@ -322,6 +322,36 @@ def _oos_r2(codes_per_fold, y: np.ndarray, folds, order: np.ndarray | None) -> f
     return 1.0 - sse / sst if sst > 0 else 0.0
 
 
+def _oos_r2_many(variants_per_fold, y: np.ndarray, folds) -> np.ndarray:
+    """:func:`_oos_r2` of V code variants at once (the observed codes and their permutations).
+
+    ``variants_per_fold``: per fold, ``(C, n_codes)`` with ``C`` of shape (V, n).  One bincount
+    per fold for all variants (each in its own block of bins, rows in the same order), so every
+    variant's sums, means and R^2 are those :func:`_oos_r2` computes for it, bit for bit."""
+    n_var = len(variants_per_fold[0][0]) if variants_per_fold else 0
+    sse = np.zeros(n_var)
+    sst = 0.0
+    for (train, test), (C, n_codes) in zip(folds, variants_per_fold, strict=True):
+        yt = y[train]
+        mu = yt.mean()
+        flat = (C[:, train] + (np.arange(n_var) * n_codes)[:, None]).ravel()
+        n = np.bincount(flat, minlength=n_var * n_codes).reshape(n_var, n_codes)
+        sm = np.bincount(flat, weights=np.tile(yt, n_var), minlength=n_var * n_codes).reshape(n_var, n_codes)
+        means = (sm + SHRINK_ROWS * mu) / (n + SHRINK_ROWS)
+        resid = y[test][None, :] - np.take_along_axis(means, C[:, test], axis=1)
+        for v in range(n_var):
+            r = resid[v].copy()
+            sse[v] += float(r @ r)
+        base = y[test] - mu
+        sst += float(base @ base)
+    return 1.0 - sse / sst if sst > 0 else np.zeros(n_var)
+
+
+def _variants(codes_per_fold, perms) -> list[tuple[np.ndarray, int]]:
+    """Per fold: the codes and their ``perms`` permutations stacked, (1 + len(perms), n)."""
+    return [(np.stack([c] + [c[p] for p in perms]), m) for c, m in codes_per_fold]
+
+
 def _prepare_rows(df, residual, groups, n_splits, n_permutations, max_rows, gen):
     """Subsampled rows, residual, group folds and permutations shared by every ranking."""
     if n_splits < 2 or n_permutations < 1 or max_rows < 2:
@@ -360,9 +390,8 @@ def _prepare_rows(df, residual, groups, n_splits, n_permutations, max_rows, gen)
 
 
 def _score_codes(codes, y, folds, perms) -> dict:
-    r2 = _oos_r2(codes, y, folds, None)
-    null = np.array([_oos_r2(codes, y, folds, p) for p in perms])
-    return _row(r2, null)
+    r2 = _oos_r2_many(_variants(codes, perms), y, folds)
+    return _row(float(r2[0]), r2[1:])
 
 
 def _row(r2: float, null: np.ndarray) -> dict:
@@ -577,10 +606,9 @@ def rank_structure(
         for c in numeric:
             x = cands[c].to_numpy(float)
             binned = [_binned(x, train, INTERACTION_BINS) for train, _ in folds]
-            r2 = _oos_r2([(lv * nb + b, k * nb) for b, nb in binned], y, folds, None)
             # the null moves the covariate's bins within the levels (the grouping's offsets stay)
-            null = [_oos_r2([(lv * nb + b[p], k * nb) for b, nb in binned], y, folds, None) for p in pw]
-            add("interaction", c, g, _row(r2, np.array(null)), int(np.isfinite(x).sum()),
+            r2 = _oos_r2_many([(lv * nb + np.stack([b] + [b[p] for p in pw]), k * nb) for b, nb in binned], y, folds)
+            add("interaction", c, g, _row(float(r2[0]), r2[1:]), int(np.isfinite(x).sum()),
                 [r1.get(c, 0.0), r1.get(g, 0.0)])
 
     # 2-D spatial structure over the tag position, global and per anchor
@@ -599,11 +627,9 @@ def rank_structure(
                 [r1.get("tag_x_m", 0.0), r1.get("tag_y_m", 0.0)])
             if "anchor_id" in groups_ok:
                 lv, k = groups_ok["anchor_id"]
-                codes = [(lv * m + c, k * m) for c, m in cells]
-                r2 = _oos_r2(codes, y, folds, None)
-                null = np.array([_oos_r2([(lv * m + c[p], k * m) for c, m in cells], y, folds, None)
-                                 for p in _permute_within(lv, gen, len(perms))])
-                add("spatial", "tag_x_m,tag_y_m", "anchor_id", _row(r2, null), int(np.isfinite(tx).sum()),
+                pw = _permute_within(lv, gen, len(perms))
+                r2 = _oos_r2_many([(lv * m + np.stack([c] + [c[p] for p in pw]), k * m) for c, m in cells], y, folds)
+                add("spatial", "tag_x_m,tag_y_m", "anchor_id", _row(float(r2[0]), r2[1:]), int(np.isfinite(tx).sum()),
                     [sc["r2_oos"], r1.get("anchor_id", 0.0)])
 
     # change points in time: global, per session (time in session), per group
