@@ -296,3 +296,31 @@ def test_quick_experiment_runs(tmp_path, monkeypatch):
     row = r["liu_table3"][0]
     assert {"ours_mean_m", "paper_mean_m", "method", "distance_m"} <= set(row)
     assert (tmp_path / "o" / "report.md").exists()
+    # the Table II truth is drawn around Decawave's default, not from the paper's IFE results, and
+    # the estimates recover it: IFE's mean abs error within 6 units (2.8 expected from the Monte
+    # Carlo rms of ~3.5 units), APS014's within 5 (its 200 averaged exchanges per pair, as above)
+    from uwbml.experiments.calib_liu import PAPER_TABLE2, TRUE_UNITS
+
+    paper_ife_means = np.mean([PAPER_TABLE2[t]["IFE"] for t in ("Test-1", "Test-2", "Test-3", "Test-4")], axis=0)
+    assert np.abs(TRUE_UNITS - paper_ife_means).max() > 5  # not planted (the old truth was these means)
+    assert r["true_delays"]["units"] == pytest.approx(list(TRUE_UNITS))
+    rec = {x["method"]: x for x in r["table2_recovery"]}
+    assert rec["IFE"]["n_estimates"] == 12 and rec["IFE"]["mean_abs_error_units"] < 6
+    assert rec["APS014"]["mean_abs_error_units"] < 5
+    assert rec["IFE"]["mean_abs_error_units"] < rec["TWS"]["mean_abs_error_units"]  # fine-tuning helps
+
+
+@pytest.mark.parametrize("spread", [15.0, 30.0])
+def test_tws_ife_recovers_delays_drawn_independently_of_the_paper(spread):
+    # truths drawn around Decawave's default at the assumed spread and at twice it (the spread is an
+    # assumption: the estimator must not depend on it), 4 device sets of 3
+    from uwbml.experiments.calib_liu import true_units
+
+    errs = []
+    for seed in range(4):
+        t = true_units(seed=500 + seed, spread_units=spread)
+        cal = calibrate_tws_ife(SimulatedDelayNetwork.from_combined_units(t, rng=seed), distance_m=5.01)
+        errs.append(np.asarray(cal.combined_delay_units) - t)
+    e = np.abs(np.concatenate(errs))
+    assert e.max() < 16  # the bound of test_tws_ife_recovers_known_delays (7.5 cm of range)
+    assert e.mean() < 6  # measured 2.3 / 3.8 units

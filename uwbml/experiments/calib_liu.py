@@ -1,7 +1,9 @@
 """Seed 000 (Liu et al.) antenna-delay calibration: Tables II and III on simulated DW1000 devices.
 
-Three devices with hidden TX/RX delays (combined delays = the mean of seed 000's IFE results per
-device, so Table II can be read beside the paper's), +-20 ppm clocks, 130 ps RX-timestamp noise,
+Three devices with hidden TX/RX delays, drawn independently of the paper's results (combined
+delays ~ N(DECAWAVE_DEFAULT_COMBINED_UNITS, DELAY_SPREAD_UNITS^2) from seed TRUE_DELAY_SEED; the
+paper's Table II is printed beside ours for its format, and the check is the recovery of the
+drawn truth: ``table2_recovery``), +-20 ppm clocks, 130 ps RX-timestamp noise,
 15.65 ps quantisation, 2 % late-first-path outliers (mean +0.2 m) and the APS011 level bias (ch5 / PRF64, zero
 at 5.01 m = -77 dBm) are ranged by 4M-AltDS-TWR at timestamp level.  Each test calibrates with
 Decawave's APS014 method and with TWS-IFE at 5.01 m; Table III ranges two calibrated devices
@@ -37,8 +39,9 @@ from ..mitigation.calibration.antenna_delay import (
     load_antenna_delay_options,
 )
 
-__all__ = ["CAL_DISTANCE_M", "DISTANCES_M", "PAPER_TABLE2", "PAPER_TABLE3", "TRUE_UNITS", "Config", "liu_tables",
-           "markdown", "run", "summary"]
+__all__ = ["CAL_DISTANCE_M", "DECAWAVE_DEFAULT_COMBINED_UNITS", "DELAY_SPREAD_UNITS", "DISTANCES_M", "PAPER_TABLE2",
+           "PAPER_TABLE3", "TRUE_DELAY_SEED", "TRUE_UNITS", "Config", "liu_tables", "markdown", "run", "summary",
+           "true_units"]
 
 CAL_DISTANCE_M = 5.01
 DISTANCES_M = (1.0, 3.0, 5.0, 7.0, 9.0)
@@ -57,13 +60,23 @@ PAPER_TABLE3 = {
     ("TWS-IFE", "1"): (0.09, 0.01, 0.18),
     ("TWS-IFE", "3,5,7,9"): (0.02, 0.01, 0.03),
 }
-TRUE_UNITS = np.array(
-    [
-        np.mean([32860, 32857, 32865, 32859]),
-        np.mean([32858, 32857, 32861, 32865]),
-        np.mean([32888, 32889, 32881, 32881]),
-    ]
-)
+#: Decawave's default antenna delays for 64 MHz PRF, TX_ANT_DLY = RX_ANT_DLY = 16436 DW units
+#: (DW1000 API examples, e.g. ex_05a_ds_twr_init): the combined delay a device is shipped with
+DECAWAVE_DEFAULT_COMBINED_UNITS = 2 * 16436
+#: device-to-device spread of the combined delay (DW units, 0.07 m of range): an assumption,
+#: not a measured figure (sensitivity: tests/test_calib_liu.py recovers delays drawn at 2x this)
+DELAY_SPREAD_UNITS = 15.0
+#: seed of the Table II devices' true delays (unrelated to the paper's numbers)
+TRUE_DELAY_SEED = 20240
+
+
+def true_units(seed: int = TRUE_DELAY_SEED, n_devices: int = 3, spread_units: float = DELAY_SPREAD_UNITS) -> np.ndarray:
+    """The hidden combined delays of the Table II devices (DW units), drawn around Decawave's default."""
+    g = np.random.default_rng(seed)
+    return DECAWAVE_DEFAULT_COMBINED_UNITS + spread_units * g.standard_normal(n_devices)
+
+
+TRUE_UNITS = true_units()
 
 
 def _stats(err: np.ndarray) -> dict:
@@ -125,11 +138,18 @@ def liu_tables(quick: bool) -> dict:
                         "paper_units": PAPER_TABLE2["Decawave"]["APS014"][dev],
                     }
                 )
+    recovery = []
+    for meth in ("TWS", "IFE", "APS014"):
+        e = np.array([r["ours_error_units"] for r in table2 if r["method"] == meth])
+        recovery.append({"method": meth, "n_estimates": int(e.size), "mean_abs_error_units": float(np.abs(e).mean()),
+                         "max_abs_error_units": float(np.abs(e).max()),
+                         "mean_abs_error_m_range_equiv": float(np.abs(e).mean() * METRES_PER_DW_UNIT)})
     # ---- Monte Carlo: random device sets; delay errors, exchanges, Table III pooled
     mc = {"APS014": [], "TWS": [], "TWS-IFE": []}
     ext_err = []
     for k in range(n_mc):
-        net = SimulatedDelayNetwork.random(3 if quick else 6, rng=1000 + k)
+        net = SimulatedDelayNetwork.random(3 if quick else 6, mean_units=DECAWAVE_DEFAULT_COMBINED_UNITS,
+                                           spread_units=DELAY_SPREAD_UNITS, rng=1000 + k)
         true = net.true_combined_units
         res = {
             "APS014": calibrate_aps014(net, distance_m=CAL_DISTANCE_M, options=opt, rng=k),
@@ -216,6 +236,10 @@ def liu_tables(quick: bool) -> dict:
         )
     report = {
         "liu_table2": table2,
+        "table2_recovery": recovery,
+        "true_delays": {"units": [float(x) for x in TRUE_UNITS], "mean_units": DECAWAVE_DEFAULT_COMBINED_UNITS,
+                        "spread_units": DELAY_SPREAD_UNITS, "seed": TRUE_DELAY_SEED,
+                        "source": "Decawave DW1000 default TX/RX antenna delay 16436 units each; spread assumed"},
         "liu_table3": table3,
         "exchanges_and_time": cost,
         "delay_error_monte_carlo": delay_mc,
@@ -258,6 +282,10 @@ def markdown(r: dict) -> str:
         "",
         "## Table II: combined delays (DW units)",
         "",
+        "The simulated devices' true delays are drawn around Decawave's default (2 x 16436 units; "
+        "spread assumed) independently of the paper's results: the paper's column shows its hardware, "
+        "ours - true is the check.",
+        "",
         "| test | method | device | ours | true | ours - true | paper |",
         "|---|---|---|---|---|---|---|",
     ]
@@ -266,6 +294,12 @@ def markdown(r: dict) -> str:
             f"| {x['test']} | {x['method']} | {x['device']} | {x['ours_units']:.1f} | {x['true_units']:.2f} "
             f"| {x['ours_error_units']:+.1f} | {x['paper_units']} |"
         )
+    if r.get("table2_recovery"):
+        lines += ["", "Recovery of the drawn delays (Table II devices, all tests):", "",
+                  "| method | estimates | mean abs error (units) | max abs (units) | mean abs (m of range) |",
+                  "|---|---|---|---|---|"]
+        lines += [f"| {x['method']} | {x['n_estimates']} | {x['mean_abs_error_units']:.2f} | {x['max_abs_error_units']:.1f} "
+                  f"| {x['mean_abs_error_m_range_equiv']:.4f} |" for x in r["table2_recovery"]]
     lines += [
         "",
         "## Table III: range error after calibration (m), e = d' - d",
