@@ -249,8 +249,19 @@ def test_quick_experiment_runs(tmp_path):
     rep = json.loads((tmp_path / "report.json").read_text())
     for key in ("depreter_positioning", "depreter_table1", "depreter_hanyang"):
         assert key in rep and isinstance(rep[key], list)
-    pos = {r["case"]: r for r in rep["depreter_positioning"]}
-    assert pos["no_bias_model"]["paper_mean_error_m"] == 0.16
-    assert pos["bias_model_exact"]["ours_mean_error_m"] < pos["no_bias_model"]["ours_mean_error_m"]
+    pos = {r["case"]: {k: v for k, v in r.items()} for r in rep["depreter_positioning"]}
+    no_model, exact, auto = (pos[c]["ours_mean_error_m"] for c in ("no_bias_model", "bias_model_exact", "autocalibrated"))
+    # computed, not copied: the replica's uncorrected positioning error is decimetres (its range bias,
+    # ~0.1-0.2 m here), the exact bias model removes most of it (>= 3x; measured 0.120 -> 0.019 m), and
+    # autocalibrated anchors (estimated, not surveyed) land between the two (measured 0.039 m)
+    assert 0.05 < no_model < 0.3
+    assert exact < no_model / 3
+    assert exact <= auto < no_model
+    if rep["depreter_hanyang"]:  # the real data: every bias model beats the raw ranges and the constant offset
+        for split in {r["split"] for r in rep["depreter_hanyang"]}:
+            los = {r["method"]: r["ours_mae_m"] for r in rep["depreter_hanyang"]
+                   if r["split"] == split and r["test_condition"] == "los"}
+            best = min(v for k, v in los.items() if k.startswith("bias model"))
+            assert best < los["constant offset"] < los["raw"], (split, los)
     assert {r["parameter"] for r in rep["depreter_table1"]} >= {"b_1", "A_2x", "A_4x", "b_4"}
     assert (tmp_path / "report.md").exists()

@@ -258,8 +258,12 @@ def test_quick_p2_experiment(tmp_path):
     _load("calib_p2").main(["--out", str(tmp_path), "--quick"])
     rows = json.loads((tmp_path / "report.json").read_text())["p2_table8"]
     dw_after = next(r for r in rows if r["device"] == "dw1000" and r["case"] == "after calibration")
-    assert dw_after["paper_mean_cm"] == 0.0 and dw_after["paper_std_cm"] == 3.14
+    dw_before = next(r for r in rows if r["device"] == "dw1000" and r["case"] != "after calibration")
     assert abs(dw_after["ours_mean_cm"]) < 1e-6  # in-sample LS line: zero mean residual by construction
+    # computed, not copied: the line removes the mean offset and cannot raise the spread around it
+    assert abs(dw_before["ours_mean_cm"]) > 1.0 and dw_after["ours_std_cm"] <= dw_before["ours_std_cm"] + 1e-9
+    # and it holds on the held-out ranges (measured -8.7 -> +0.1 cm): within 1 cm, a tenth of the offset
+    assert abs(dw_after["ours_heldout_mean_cm"]) < 1.0 < abs(dw_before["ours_heldout_mean_cm"])
 
 
 def test_bracket_neighbours_ignore_a_wide_reference():

@@ -18,8 +18,9 @@ from uwbml.paths import repo_root
     [
         # Hanyang static: the loop must at least halve the geometry-only RMSE (measured: 0.255 -> 0.051 m)
         ("closed_loop_hanyang.py", "hanyang2025", 0.5, 1000),
-        # Kolakowski: any out-of-sample reduction (measured: 0.864 -> 0.452 m)
-        ("closed_loop_kolakowski.py", "kolakowski2018", 1.0, 3000),
+        # Kolakowski: at least a quarter off the geometry-only RMSE (measured: 0.864 -> 0.452 m, 0.52x;
+        # the quick run is seeded, 0.75 leaves room for platform-level numeric differences only)
+        ("closed_loop_kolakowski.py", "kolakowski2018", 0.75, 3000),
     ],
 )
 def test_closed_loop_script_quick(tmp_path, monkeypatch, script, dataset, min_gain, min_rows):
@@ -32,7 +33,8 @@ def test_closed_loop_script_quick(tmp_path, monkeypatch, script, dataset, min_ga
     rep = json.loads(Path(tmp_path / "o" / "report.json").read_text())
     assert set(rep) >= {"n_rows", "target", "baseline", "steps", "final", "remaining_structure"}
     assert rep["n_rows"] > min_rows
-    assert rep["steps"] and rep["final"]["rmse_m"] < min_gain * rep["baseline"]["rmse_m"]
+    assert rep["steps"] and rep["final"]["rmse_m"] < min_gain * rep["baseline"]["rmse_m"], (
+        rep["final"]["rmse_m"], rep["baseline"]["rmse_m"])
     # the found effects as a runnable model: registered effects, reloaded and re-predicting
     from uwbml.diagnosis.model import load_range_model
 

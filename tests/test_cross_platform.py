@@ -142,7 +142,20 @@ def quick_report(tmp_path_factory):
 def test_quick_report_structure(quick_report):
     out, rep = quick_report
     on_disk = json.loads((out / "report.json").read_text())
-    assert on_disk["matrix"] == rep["matrix"]
+    # the claims recomputed from the written matrix (not the file compared with the object written)
+    for name, claim in on_disk["claims"].items():
+        cells = [c for c in on_disk["matrix"] if c["pipeline"] == name]
+        diag = [c["reduction"] for c in cells if c["train"] == c["test"]]
+        off = [c["reduction"] for c in cells if c["train"] != c["test"]]
+        np.testing.assert_allclose(claim["diagonal_reduction_mean"], np.mean(diag), rtol=1e-9)
+        np.testing.assert_allclose(claim["off_diagonal_reduction_mean"], np.mean(off), rtol=1e-9)
+        np.testing.assert_allclose(claim["off_diagonal_reduction_min"], np.min(off), rtol=1e-9)
+    # P3 sec. 4 on other devices: the naive pipelines make them worse, the device-agnostic ones less so
+    # (measured, quick: naive -1.6 / -1.3, agnostic +0.11 / +0.14 mean off-diagonal reduction)
+    off_mean = {n: c["off_diagonal_reduction_mean"] for n, c in on_disk["claims"].items()}
+    naive = [v for n, v in off_mean.items() if "naive" in n]
+    agnostic = [v for n, v in off_mean.items() if n.startswith("agnostic")]
+    assert naive and agnostic and max(naive) < 0.0 < min(agnostic)
     assert (out / "report.md").read_text().startswith("# Cross-platform evaluation")
     pipelines = {p["name"] for p in rep["pipelines"]}
     for name in pipelines:

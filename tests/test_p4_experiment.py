@@ -36,6 +36,14 @@ def test_report_has_the_issue_keys(report):
     assert all({"mean_m", "std_m", "p95_m", "peb_m", "eval"} <= set(r) for r in sec["localization"])
     # P4's own protocol (localization on the training scene's ambiguous epochs) is reported too
     assert {r["eval"] for r in sec["localization"]} == {"heldout_scene", "p4_protocol"}
+    # the numbers, not only the keys: residual self-labels beat chance on the NLOS scenes (Q > 0) for
+    # every N (P4's premise), and the forest trained on them does on the held-out scene
+    for r in sec["labelling"]:  # None: nothing of a class was labelled (Q = 0 labels 0-2 % of the epochs)
+        assert r["acc_balanced"] is None or 0.0 <= r["acc_balanced"] <= 100.0
+        assert 0.0 <= r["classified_pct"] <= 100.0
+    # chance is 50 %; measured (quick): labelling 77-94 % on Q > 0, the forest 67-70 % held out (P4: > 90 %)
+    assert all(r["acc_balanced"] > 55.0 for r in sec["labelling"] if r["Q"] > 0)
+    assert all(r["acc_balanced"] > 55.0 for r in sec["rf"] if r["model"] == "p4" and r["eval"] == "heldout_scene")
 
 
 def test_mitigation_helps_where_there_is_nlos(report):
