@@ -155,3 +155,25 @@ def test_obstacle_medians_follow_p3_table_2(p3_mixed_errors):
 def test_half_of_p3_nlos_errors_under_15_cm(p3_mixed_errors):
     cond, e = p3_mixed_errors
     assert np.mean(np.abs(e[cond != "los"]) < 0.15) >= 0.5
+
+
+def test_no_seed_dependent_late_detections_behind_concrete():
+    # issue 19: with a 60 ns back-search the 3db locked onto a late cluster stronger than the
+    # wall-attenuated first path in 2 of 30 seeds (8-32 m errors, std out of the Table 3.3 band).
+    # Over 30 seeds of the P2 concrete line (1000 links each, uncalibrated: the LOS calibration is a
+    # near-unit line and does not change the spread), every seed's spread stays in the band
+    # and no range is more than 1 m from its seed's median (measured: 100 ns std 0.135-0.146 m, worst
+    # 0.74 m; 60 ns std 0.136-0.312 m, worst 8.90 m: the test fails on the old window)
+    from uwbml.evaluation.campaigns import _sim, p2_line_links
+
+    links = p2_line_links("concrete", n_positions=100)
+    ref_std = THESIS_TABLE_3_3["3db"]["concrete"][1]
+    stds, worst = [], []
+    for seed in range(30):
+        t = _sim(links, "3db", 3000 + seed, 1, None, None)
+        e = t.column("measured_distance_m").to_numpy() - t.column("true_distance_m").to_numpy()
+        stds.append(float(np.std(e)))
+        worst.append(float(np.max(np.abs(e - np.median(e)))))
+    print(f"std {min(stds):.3f}-{max(stds):.3f} m, worst deviation {max(worst):.2f} m")
+    assert ref_std / 1.5 <= min(stds) and max(stds) <= ref_std * 1.5
+    assert max(worst) < 1.0

@@ -20,7 +20,11 @@ cir_kind: energy
 cir_native_scale: 1.0e6           # arbitrary native energy unit (not dBm; P3 sec. 5.4)
 toa:
   noise_threshold_multiple: 25.76     # in energy: mean + NTM * std of the noise energy; calibrated
-  back_search_ns: 60
+  # 100 ns, as the DW1000 / DW3000 profiles (the 3db's own detector is not published).  With 60 ns a late
+  # cluster stronger than a wall-attenuated first path 60-100 ns before it put the leading edge on the
+  # cluster: 8-32 m errors in some seeds (issue 19; 3db concrete P2 line over 30 seeds: std 0.103-0.307 m
+  # with 6 ranges > 1 m at 60 ns, 0.103-0.112 m and none at 100 ns, means unchanged)
+  back_search_ns: 100
   min_peak_ratio: 0.0              # a threshold relative to the peak would bias NLOS ranges of the wide 3db pulse
   first_path_index: [129.0, 133.0]  # ~131 (issue 2 / P3 measurements)
   calibration_snr_db: 40.0
