@@ -284,7 +284,16 @@ def test_hanyang_train_test_heights():
     require_data("hanyang2025", what="Hanyang 2025 data")
     rows, skipped = run_hanyang(None, True, lambda msg: None)
     assert skipped is None
-    by = {r["method"]: r for r in rows}
+    by = {r["method"]: r for r in rows if r["environment"] == "hanyang2025_static"}
     # seed 002 Tables IV/V (park): ZS mean 0.02 m; raw Hanyang bias ~0.2 m.  0.05 m leaves room
     # for the quick subsample (40 ranges per location)
     assert by["ZS"]["ours_mean_m"] < 0.05 < by["RAW"]["ours_mean_m"]
+    # between the reference distances (references every 4 m, tests midway, other heights): no test
+    # distance outside the references, and every correction still removes >= 3/4 of the raw error
+    # (measured, quick: RAW 0.219, ZS 0.030, POW 0.024, NNI 0.026 m)
+    between = {r["method"]: r for r in rows if r["environment"] == "hanyang2025_between"}
+    b = between["ZS"]
+    assert set(b["test_horizontal_m"]).isdisjoint(b["train_horizontal_m"]) and b["n_extrapolated"] == 0
+    assert min(b["test_horizontal_m"]) > min(b["train_horizontal_m"]) and max(b["test_horizontal_m"]) < max(b["train_horizontal_m"])
+    for m in ("ZS", "ZS-B", "POW", "POLY2", "NNI"):
+        assert between[m]["ours_mean_m"] < 0.25 * between["RAW"]["ours_mean_m"], m

@@ -88,6 +88,7 @@ ENV_TO_PAPER = {
     "industrial_los": ("indoor", 2),  # sealed concrete tunnel: dense multipath
     "outdoor_los": ("outdoor", 2),  # park: few reflections
     "hanyang2025_static": ("outdoor", 2),  # open outdoor field
+    "hanyang2025_between": ("outdoor", 2),  # the same field, tested between the reference distances
 }
 METHODS = ("RAW", "ZS", "ZS-1", "ZS-R", "ZS-B", "POW", "POLY1", "POLY2", "POLY3", "NNI", "P2-LIN")
 MIN_PER_DISTANCE = 5
@@ -222,21 +223,42 @@ def run_sim(quick: bool, log) -> list[dict]:
 TRAIN_HEIGHTS_M = (0.5, 1.0, 1.5, 2.0)
 
 
+#: the between-distance hold-out: references at horizontal distances 2, 6, 10, ... m, tests at
+#: 4, 8, 12, ... m, midway between two references (the data step is 2 m: CARD.md)
+REFERENCE_STEP_M = 4.0
+
+
 def run_hanyang(root, quick: bool, log) -> tuple[list[dict], str | None]:
+    """Two hold-outs on the Hanyang static LOS data: other anchor heights at the reference
+    distances (``hanyang2025_static``), and other heights *between* the reference distances
+    (``hanyang2025_between``: references every 4 m, tests midway), which is where a
+    lookup-table method such as Z-score has to interpolate."""
     df, why = load_hanyang(root, quick)
     if df is None:
         log(why)
         return [], why
     h = df["anchor_z_m"].round(4)
-    train = df[h.isin(TRAIN_HEIGHTS_M)].reset_index(drop=True)
-    test = df[~h.isin(TRAIN_HEIGHTS_M)].reset_index(drop=True)
-    cals = calibrate_all(train)
-    s = score(test, cals)
-    extra = {"train_heights_m": list(TRAIN_HEIGHTS_M),
-             "test_heights_m": sorted(float(x) for x in test["anchor_z_m"].round(4).unique()),
-             "reference_distances": int(train["true_distance_m"].round(2).nunique()), "quick_rows_per_session": 40 if quick else None}
-    log(f"hanyang2025: ZS mean {s['ZS']['ours_mean_m']:.3f} m, NNI {s['NNI']['ours_mean_m']:.3f} m, RAW {s['RAW']['ours_mean_m']:.3f} m")
-    return rows_for("hanyang2025", "dw1000", "hanyang2025_static", s, extra), None
+    horizontal = np.hypot(df["anchor_x_m"] - df["tag_x_m"], df["anchor_y_m"] - df["tag_y_m"]).round(1)
+    on_grid = np.isclose(np.mod(horizontal - 2.0, REFERENCE_STEP_M), 0.0)  # 2, 6, 10, ... m
+    inside = (horizontal > horizontal[on_grid].min()) & (horizontal < horizontal[on_grid].max())  # no extrapolation
+    splits = {
+        "hanyang2025_static": (h.isin(TRAIN_HEIGHTS_M), ~h.isin(TRAIN_HEIGHTS_M)),
+        "hanyang2025_between": (h.isin(TRAIN_HEIGHTS_M) & on_grid, ~h.isin(TRAIN_HEIGHTS_M) & ~on_grid & inside),
+    }
+    rows = []
+    for env, (tr, te) in splits.items():
+        train, test = df[tr].reset_index(drop=True), df[te].reset_index(drop=True)
+        s = score(test, calibrate_all(train))
+        extra = {"train_heights_m": list(TRAIN_HEIGHTS_M),
+                 "test_heights_m": sorted(float(x) for x in test["anchor_z_m"].round(4).unique()),
+                 "reference_distances": int(train["true_distance_m"].round(2).nunique()),
+                 "train_horizontal_m": sorted(float(x) for x in horizontal[tr].unique()),
+                 "test_horizontal_m": sorted(float(x) for x in horizontal[te].unique()),
+                 "quick_rows_per_session": 40 if quick else None}
+        log(f"{env}: ZS mean {s['ZS']['ours_mean_m']:.3f} m, NNI {s['NNI']['ours_mean_m']:.3f} m, "
+            f"RAW {s['RAW']['ours_mean_m']:.3f} m")
+        rows += rows_for("hanyang2025", "dw1000", env, s, extra)
+    return rows, None
 
 
 # ---- report -----------------------------------------------------------------------------
