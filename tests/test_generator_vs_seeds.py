@@ -5,6 +5,17 @@ Bands (issue 2): mean within 0.05 m, std within a factor 1.5.  Repeats of a stat
 link share its channel, so the sample is effectively the 10 distances x 100 positions:
 the standard error of the simulated mean is 0.3 m / sqrt(1000) = 1 cm in the widest
 case (human body) and < 0.5 cm in LOS, so the bands test the model, not the dice.
+
+Which checks validate and which only confirm a fit (markers ``fit_target`` / ``held_out``;
+``pytest -m held_out tests/test_generator_vs_seeds.py`` runs the validation alone):
+
+* fit targets (experiments/calibrate_obstacles.py fitted the obstacle, processing-gain and
+  detector parameters to thesis Table 3.3 and the office K-factor to P3 Table 3's peaks, delays
+  and spreads): the Table 3.3 means and spreads, NLOS above LOS, the P3 Table 3 CIR statistics
+  and their ordering, and the Table 3.3 spread band over 30 further seeds (late detections);
+* held out (never fitted): devices differing in one scene (metal, TDSR: not in the fit), the
+  P3 Table 3 CIR energy, the P3 Table 2 obstacle medians, and P3's "half of the NLOS errors
+  under 15 cm".  Agreement there is evidence; on the fit targets it is only a consistency check.
 """
 
 from __future__ import annotations
@@ -41,6 +52,7 @@ def _cases(shortfall):
     return [pytest.param(*c, marks=pytest.mark.xfail(reason=shortfall[c], strict=True)) if c in shortfall else c for c in CASES]
 
 
+@pytest.mark.fit_target
 @pytest.mark.parametrize(("dev", "cond"), _cases(MEAN_SHORTFALL))
 def test_mean_error_matches_thesis_table_3_3(p2_stats, dev, cond):
     mean = p2_stats[dev, cond][0]
@@ -48,6 +60,7 @@ def test_mean_error_matches_thesis_table_3_3(p2_stats, dev, cond):
     assert abs(mean - ref_mean) <= 0.05, f"{dev} {cond}: mean {mean:.3f} vs thesis {ref_mean:.2f}"
 
 
+@pytest.mark.fit_target
 @pytest.mark.parametrize(("dev", "cond"), CASES)
 def test_error_spread_matches_thesis_table_3_3(p2_stats, dev, cond):
     std = p2_stats[dev, cond][1]
@@ -55,6 +68,7 @@ def test_error_spread_matches_thesis_table_3_3(p2_stats, dev, cond):
     assert ref_std / 1.5 <= std <= ref_std * 1.5, f"{dev} {cond}: std {std:.3f} vs thesis {ref_std:.2f}"
 
 
+@pytest.mark.fit_target
 def test_nlos_errors_exceed_los_and_hard_nlos_is_positive(p2_stats):
     for dev in ("dw1000", "3db"):
         assert p2_stats[dev, "concrete"][0] > p2_stats[dev, "los"][0] + 0.3
@@ -62,6 +76,7 @@ def test_nlos_errors_exceed_los_and_hard_nlos_is_positive(p2_stats):
         assert p2_stats[dev, "human"][1] > p2_stats[dev, "los"][1]
 
 
+@pytest.mark.held_out
 def test_same_scene_different_devices_give_different_errors():
     """P3 Table 2 spirit: identical links, different chips, different error distributions."""
     from scipy.stats import ks_2samp
@@ -84,6 +99,7 @@ def p3_stats():
     return {d: p3_cir_stats(d, seed=700 + i, n_positions=24, repeats=2) for i, d in enumerate(P3_DEVICES)}
 
 
+@pytest.mark.fit_target
 @pytest.mark.parametrize("stat", ["n_peaks", "first_last_ns", "med_ns", "rms_ns"])
 def test_cir_statistics_within_factor_2_of_p3_table_3(p3_stats, stat):
     from uwbml.evaluation.reference import P3_TABLE_3
@@ -93,6 +109,7 @@ def test_cir_statistics_within_factor_2_of_p3_table_3(p3_stats, stat):
         assert ref / 2 <= sim <= ref * 2, f"{d} {stat}: {sim:.2f} vs P3 {ref}"
 
 
+@pytest.mark.fit_target
 def test_cir_statistics_ordering_matches_p3(p3_stats):
     s = p3_stats
     # RMS delay spread: P3 orders DW3000 > 3db > TDSR; the TDSR (17 ns after the TOA) is the
@@ -106,11 +123,13 @@ def test_cir_statistics_ordering_matches_p3(p3_stats):
     assert 115 <= s["3db"]["effective_length_ns"] <= 135  # P3: 125 ns
 
 
+@pytest.mark.fit_target
 @pytest.mark.xfail(strict=True, reason="the simulated 3db shows fewer significant peaks than the DW3000 (P3: 5 vs 3)")
 def test_3db_has_the_most_significant_peaks(p3_stats):
     assert p3_stats["3db"]["n_peaks"] > p3_stats["dw3000"]["n_peaks"]
 
 
+@pytest.mark.held_out
 @pytest.mark.xfail(strict=True, reason="P3's energy is relative to the campaign's global maximum; ours is 10-30x lower")
 def test_cir_energy_within_factor_2_of_p3(p3_stats):
     from uwbml.evaluation.reference import P3_TABLE_3
@@ -130,6 +149,7 @@ def p3_mixed_errors():
     return t["condition"].to_numpy(), (t["measured_distance_m"] - t["true_distance_m"]).to_numpy()
 
 
+@pytest.mark.held_out
 def test_obstacle_medians_follow_p3_table_2(p3_mixed_errors):
     """DW3000 medians per obstacle (raw errors, as P3): pillar > TV/fridge > door ~ half wall.
 
@@ -152,11 +172,13 @@ def test_obstacle_medians_follow_p3_table_2(p3_mixed_errors):
     reason="P3 does not publish its obstacle shares; with the Table 2 obstacles at equal shares the "
     "DW3000 keeps 40 % of NLOS errors under 0.15 m (P3: >= 50 %); that needs >= ~55 % soft obstacles",
 )
+@pytest.mark.held_out
 def test_half_of_p3_nlos_errors_under_15_cm(p3_mixed_errors):
     cond, e = p3_mixed_errors
     assert np.mean(np.abs(e[cond != "los"]) < 0.15) >= 0.5
 
 
+@pytest.mark.fit_target
 def test_no_seed_dependent_late_detections_behind_concrete():
     # issue 19: with a 60 ns back-search the 3db locked onto a late cluster stronger than the
     # wall-attenuated first path in 2 of 30 seeds (8-32 m errors, std out of the Table 3.3 band).
