@@ -249,7 +249,7 @@ def test_quick_experiment_runs(tmp_path):
     rep = json.loads((tmp_path / "report.json").read_text())
     for key in ("depreter_positioning", "depreter_table1", "depreter_hanyang"):
         assert key in rep and isinstance(rep[key], list)
-    pos = {r["case"]: {k: v for k, v in r.items()} for r in rep["depreter_positioning"]}
+    pos = {r["case"]: r for r in rep["depreter_positioning"]}
     no_model, exact, auto = (pos[c]["ours_mean_error_m"] for c in ("no_bias_model", "bias_model_exact", "autocalibrated"))
     # computed, not copied: the replica's uncorrected positioning error is decimetres (its range bias,
     # ~0.1-0.2 m here), the exact bias model removes most of it (>= 3x; measured 0.120 -> 0.019 m), and

@@ -186,14 +186,10 @@ def test_no_seed_dependent_late_detections_behind_concrete():
     # near-unit line and does not change the spread), every seed's spread stays in the band
     # and no range is more than 1 m from its seed's median (measured: 100 ns std 0.135-0.146 m, worst
     # 0.74 m; 60 ns std 0.136-0.312 m, worst 8.90 m: the test fails on the old window)
-    from uwbml.evaluation.campaigns import _sim, p2_line_links
-
-    links = p2_line_links("concrete", n_positions=100)
     ref_std = THESIS_TABLE_3_3["3db"]["concrete"][1]
     stds, worst = [], []
     for seed in range(30):
-        t = _sim(links, "3db", 3000 + seed, 1, None, None)
-        e = t.column("measured_distance_m").to_numpy() - t.column("true_distance_m").to_numpy()
+        e = p2_errors("3db", "concrete", seed=3000 + seed, n_positions=100, repeats=1, calibrate=False)
         stds.append(float(np.std(e)))
         worst.append(float(np.max(np.abs(e - np.median(e)))))
     print(f"std {min(stds):.3f}-{max(stds):.3f} m, worst deviation {max(worst):.2f} m")
