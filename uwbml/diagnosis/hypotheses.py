@@ -31,6 +31,8 @@ in :mod:`uwbml.diagnosis.selection`.
 
 from __future__ import annotations
 
+import copy
+import hashlib
 from collections import OrderedDict
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -141,6 +143,8 @@ class Design:
         self._shifts: dict[float, np.ndarray] = {}
         self._cache: OrderedDict[tuple, np.ndarray] = OrderedDict()
         self._cache_bytes = 0
+        #: fitted parameters by (hypothesis, rows, residual on those rows): see :func:`fit_hypothesis`
+        self._fits: OrderedDict[tuple, dict[str, Any]] = OrderedDict()
         tx, ty = self.num("tag_x_m"), self.num("tag_y_m")
         ok = np.isfinite(tx) & np.isfinite(ty)
         #: whether the tag positions vary enough in both axes for the spatial and region mechanisms
@@ -672,8 +676,49 @@ def _anchor_offset(v: np.ndarray, delta: np.ndarray) -> np.ndarray:
     return np.linalg.norm(delta - v, axis=1) - np.linalg.norm(v, axis=1)
 
 
+#: fitted parameter sets a :class:`Design` keeps (least recently used out); each is a small dict
+FIT_CACHE_ENTRIES = 4096
+#: mechanisms whose fits :func:`fit_hypothesis` keeps (besides every ``region`` scope)
+CACHED_FITS = frozenset({"step", "anchor_position"})
+
+
+def _fit_key(h: Hypothesis, y: np.ndarray, idx: np.ndarray) -> tuple:
+    """What a fit depends on besides the design: the hypothesis, the rows and the residual on
+    them (every mechanism reads ``y`` only on ``idx``), as 128-bit digests of the bytes."""
+    rows = np.ascontiguousarray(idx, np.int64)
+    return (h, rows.size, hashlib.blake2b(rows.tobytes(), digest_size=16).digest(),
+            hashlib.blake2b(np.ascontiguousarray(y[rows], np.float64).tobytes(), digest_size=16).digest())
+
+
 def fit_hypothesis(h: Hypothesis, d: Design, y: np.ndarray, idx: np.ndarray,
                    frozen: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Fit ``h`` to residual ``y`` (m) on rows ``idx``; see :func:`_fit`.
+
+    The diagnosis asks for the same fit many times (a pair's first backfitting sweep refits
+    its first part on the plain residual; a score's held-out predictions are recomputed when
+    read), so ``d`` keeps the last :data:`FIT_CACHE_ENTRIES` results by hypothesis, rows and
+    the residual's bytes on them: a repeated fit returns a copy of the same numbers.
+    Only the costly fits are kept (:data:`CACHED_FITS`: the region scans, change-point scans and
+    the anchor-position Gauss-Newton; the linear fits cost about what the key and copy would);
+    fits with ``frozen`` parameters are not kept either.
+    """
+    if frozen is not None or not (h.scope == "region" or h.mechanism in CACHED_FITS):
+        return _fit(h, d, y, idx, frozen)
+    idx = np.asarray(idx)
+    key = _fit_key(h, np.asarray(y, float), idx)
+    fits = d._fits
+    if key in fits:
+        fits.move_to_end(key)
+        return copy.deepcopy(fits[key])
+    out = _fit(h, d, y, idx, None)
+    fits[key] = copy.deepcopy(out)
+    if len(fits) > FIT_CACHE_ENTRIES:
+        fits.popitem(last=False)
+    return out
+
+
+def _fit(h: Hypothesis, d: Design, y: np.ndarray, idx: np.ndarray,
+         frozen: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Fit ``h`` to residual ``y`` (m) on rows ``idx``; plain-JSON parameters.
 
     Linear mechanisms return ``{"default": [...], "levels": {level: [...]},
