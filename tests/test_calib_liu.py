@@ -308,6 +308,21 @@ def test_quick_experiment_runs(tmp_path, monkeypatch):
     assert rec["IFE"]["n_estimates"] == 12 and rec["IFE"]["mean_abs_error_units"] < 6
     assert rec["APS014"]["mean_abs_error_units"] < 5
     assert rec["IFE"]["mean_abs_error_units"] < rec["TWS"]["mean_abs_error_units"]  # fine-tuning helps
+    # the paper's own Tables II and III: with its IFE delays as the truth, its Decawave delays move
+    # the 3-9 m ranges by the delay gap x 4.69 mm (the same noise draws for both settings, so to
+    # well under 5 mm), which exceeds what its Table III means allow (|0.07| + |0.02| m)
+    pc = r["paper_consistency"]
+    for x in pc["pairs"]:
+        assert x["implied_gap_m"] == pytest.approx(-x["delay_gap_units"] * METRES_PER_DW_UNIT, abs=0.005)
+    assert pc["min_implied_gap_m"] > 2 * pc["paper_table3_gap_bound_m"] and pc["consistent"] is False
+    # APS014 averages: its delays absorb the late-path tail, rate x 0.2 m (the exponential's mean) in
+    # range = rate x 42.6 units; 12 devices per rate, rms 1.4-8 units, so +-3 units is > 2.5 standard
+    # errors at the widest.  TWS-IFE's medians do not move with the tail (measured -1.1 to +1.7 units)
+    for x in r["tail_sensitivity"]:
+        expect = x["outlier_rate"] * 0.2 / METRES_PER_DW_UNIT
+        assert x["APS014_delay_mean_error_units"] == pytest.approx(expect, abs=3.0)
+        assert abs(x["TWS-IFE_delay_mean_error_units"]) < 4.5
+    assert r["tail_sensitivity"][-1]["APS014_delay_mean_error_units"] > 10.0
 
 
 @pytest.mark.parametrize("spread", [15.0, 30.0])

@@ -14,7 +14,7 @@ from uwbml.cli import main
 from uwbml.devices import get_device
 from uwbml.diagnosis import diagnose, write_diagnosis_report
 from uwbml.diagnosis.model import RangeModel, load_range_model, predict_offsets
-from uwbml.errors import ConfigError, SimulationError
+from uwbml.errors import ConfigError, InvalidValueError, SimulationError
 from uwbml.sim.effects import apply_effects, build_effects
 from uwbml.sim.links import LinkBatch
 
@@ -188,3 +188,45 @@ def test_simulator_as_the_model_leaves_only_the_undeclared_effect():
     got = {a: p["coefficients"][a][0] for a in inj}
     # 3 draws x 48 geometries per anchor; the sim's own per-geometry spread (a few cm) bounds this
     assert all(abs(got[a] - inj[a]) < 0.05 for a in inj), got
+
+
+def test_wall_clock_time_effects_are_refused_on_relative_times():
+    # an effect fitted on a recording's Unix time_s (Hanyang's are ~1.72e9 s) is that recording's
+    # calendar: on simulated links (time from 0) a drift would add decades of drift and a step would
+    # never come, so applying one to the other time base is an error naming both ranges (issue 19)
+    t0 = 1.7237e9
+    drift = {"name": "scoped_bias", "params": {"mechanism": "drift", "covariate": "time_s", "t_ref_s": t0,
+                                                "default": [0.1, 0.001]}}
+    on_clock = links(4, time_s=t0 + np.array([0.0, 10.0, 20.0, 30.0]))
+    off, _ = offsets(drift, on_clock)
+    np.testing.assert_allclose(off, [0.1, 0.11, 0.12, 0.13])  # same time base: the fitted drift
+    relative = links(4, time_s=np.array([0.0, 10.0, 20.0, 30.0]))
+    with pytest.raises(InvalidValueError, match=r"wall-clock \(Unix\) times .* time_in_session_s"):
+        offsets(drift, relative)
+    step = {"name": "scoped_bias", "params": {"mechanism": "step", "covariate": "time_s", "default": [0.0, 0.2],
+                                               "default_change": 15.0}}
+    np.testing.assert_allclose(offsets(step, relative)[0], [0.0, 0.0, 0.2, 0.2])
+    with pytest.raises(InvalidValueError, match="fitted on relative times"):
+        offsets(step, on_clock)
+    lookup = {"name": "tabulated_bias", "params": {"covariate": "time_s", "kind": "numeric", "cuts": [t0 + 15.0],
+                                                   "means_m": [0.0, 0.3, 0.0]}}
+    np.testing.assert_allclose(offsets(lookup, on_clock)[0], [0.0, 0.0, 0.3, 0.3])
+    with pytest.raises(InvalidValueError, match="tabulated_bias of 'time_s' was fitted on wall-clock"):
+        offsets(lookup, relative)
+    # time in session is relative on both sides: never refused
+    rel = {"name": "scoped_bias", "params": {"mechanism": "drift", "covariate": "time_in_session_s", "t_ref_s": 0.0,
+                                              "default": [0.0, 0.01]}}
+    np.testing.assert_allclose(offsets(rel, links(4, session=np.array(["a"] * 4), time_s=on_clock.time_s))[0],
+                               [0.0, 0.1, 0.2, 0.3])
+    # and a model file that holds one says so in its header
+    m = RangeModel([{**drift, "label": "calendar_drift"}, rel])
+    assert m.wall_clock_effects() == ["calendar_drift"]
+    assert m.with_effect(lookup).wall_clock_effects() == ["calendar_drift", "tabulated_bias"]
+
+
+def test_model_file_header_names_wall_clock_effects(tmp_path):
+    drift = {"name": "scoped_bias", "label": "calendar_drift",
+             "params": {"mechanism": "drift", "covariate": "time_s", "t_ref_s": 1.7237e9, "default": [0.1, 0.001]}}
+    text = RangeModel([drift]).write(tmp_path / "m.yaml", header="# fitted").read_text()
+    assert text.startswith("# fitted\n# calendar_drift: functions of this recording's wall-clock time_s")
+    assert "refuses" not in RangeModel([]).write(tmp_path / "n.yaml", header="# fitted").read_text()

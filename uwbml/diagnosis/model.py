@@ -46,6 +46,7 @@ from uwbml.errors import ConfigError
 from uwbml.io.derived import derived_columns
 from uwbml.io.labels import as_labels
 from uwbml.sim.effects import apply_effects, build_effects
+from uwbml.sim.effects.fitted import WALL_CLOCK_S
 from uwbml.sim.links import LinkBatch
 
 from ..errors import InvalidValueError
@@ -107,10 +108,31 @@ class RangeModel:
         out["effects"] = [dict(e) for e in self.effects]
         return out
 
+    def wall_clock_effects(self) -> list[str]:
+        """Labels of the effects that are functions of wall-clock (Unix) ``time_s``: they replay on
+        the recording they were fitted to, and the simulator refuses them on relative time
+        (:func:`uwbml.sim.effects.fitted.check_time_base`)."""
+        out = []
+        for e in self.effects:
+            p = e.get("params") or {}
+            if p.get("covariate") != "time_s":
+                continue
+            times = [*p.get("knots", []), *p.get("cuts", []), *(p.get("change") or {}).values(),
+                     p.get("default_change"), p.get("t_ref_s") if p.get("mechanism") == "drift" else None]
+            if any(t is not None and float(t) > WALL_CLOCK_S for t in times):
+                out.append(str(e.get("label") or e["name"]))
+        return out
+
     def write(self, path: str | Path, *, header: str = "") -> Path:
-        """Write :meth:`to_config` as YAML (plain floats, strings, lists and maps)."""
+        """Write :meth:`to_config` as YAML (plain floats, strings, lists and maps); effects on
+        wall-clock time get a header line saying they describe this recording only."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
+        clock = self.wall_clock_effects()
+        if clock:
+            header = (header.rstrip("\n") + "\n" if header else "") + (
+                f"# {', '.join(clock)}: functions of this recording's wall-clock time_s (Unix s). They replay on it; "
+                "the simulator refuses them on simulated (relative) time.\n")
         text = yaml.safe_dump(_plain(self.to_config()), sort_keys=False, default_flow_style=None, width=110)
         path.write_text((header if header.endswith("\n") or not header else header + "\n") + text)
         return path

@@ -25,8 +25,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
+from ..errors import DataValidationError
 from ..evaluation.report import Report
 from ..metrics import error_stats
 from ..mitigation.calibration.antenna_delay import (
@@ -95,7 +96,109 @@ def _range_test(net, cal, n, devices=(0, 1)) -> dict[float, np.ndarray]:
     return out
 
 
-def liu_tables(quick: bool) -> dict:
+#: late-first-path shares of the tail sensitivity (the replica's default is 0.02)
+TAIL_OUTLIER_RATES = (0.02, 0.1, 0.2, 0.3)
+
+
+def paper_consistency(n: int = 2000) -> dict:
+    """Can the paper's Table II and Table III come from the same devices?
+
+    The paper's IFE delays (Table II) are taken as the truth (IFE's own Table III error is
+    0.02 m, so they are right to a few units) and the paper's Decawave delays as the settings;
+    our network ranges the three device pairs at Table III's distances with each.  The range
+    error of a pair is the mean of the two devices' setting errors times 4.69 mm, so the two
+    methods' errors differ by ``implied_gap_m`` whatever else the hardware adds (the level bias
+    and outliers are the same for both settings).  The paper's Table III allows a gap of at most
+    ``|0.07| + |0.02| = 0.09 m`` at 3-9 m (its means, whatever their signs).
+    """
+    ife = np.array(PAPER_TABLE2["Test-1"]["IFE"], float)
+    dec = np.array(PAPER_TABLE2["Decawave"]["APS014"], float)
+    rows = []
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        out = {}
+        for name, settings in (("IFE", ife), ("Decawave", dec)):
+            net = SimulatedDelayNetwork.from_combined_units(ife, rng=555)
+            e = np.concatenate([net.range_m([a, b], [b, a], d, settings, n // 2).ravel() - d for d in DISTANCES_M[1:]])
+            out[name] = float(np.mean(e))
+        rows.append({"devices": f"Device{a + 1}-Device{b + 1}", "ife_settings_mean_m": out["IFE"],
+                     "decawave_settings_mean_m": out["Decawave"],
+                     "implied_gap_m": out["Decawave"] - out["IFE"],
+                     "delay_gap_units": float(0.5 * ((dec[a] - ife[a]) + (dec[b] - ife[b])))})
+    bound = abs(PAPER_TABLE3[("Decawave", "3,5,7,9")][0]) + abs(PAPER_TABLE3[("TWS-IFE", "3,5,7,9")][0])
+    gaps = np.abs([r["implied_gap_m"] for r in rows])
+    return {"pairs": rows, "paper_table3_gap_bound_m": bound, "min_implied_gap_m": float(gaps.min()),
+            "consistent": bool(gaps.min() <= bound),
+            "note": "truth = the paper's Test-1 IFE delays; settings = its IFE or its Decawave delays; "
+                    "3-9 m, 2000 exchanges per distance"}
+
+
+def tail_sensitivity(quick: bool, rates=TAIL_OUTLIER_RATES) -> list[dict]:
+    """APS014 averages the ranges (mean), TWS-IFE takes medians: how each fares as the share of
+    late first paths (exponential, mean 0.2 m: the replica's model) grows.  Same device sets and
+    seeds per rate; Table III at 3-9 m and the delay error."""
+    opt = load_antenna_delay_options()
+    n_sets, n_test = (4, 300) if quick else (12, 1000)
+    out = []
+    for rate in rates:
+        err = {"APS014": [], "TWS-IFE": []}
+        rng_err = {"APS014": [], "TWS-IFE": []}
+        failed = 0
+        for k in range(n_sets):
+            net = SimulatedDelayNetwork.random(3, mean_units=DECAWAVE_DEFAULT_COMBINED_UNITS,
+                                               spread_units=DELAY_SPREAD_UNITS, rng=3000 + k, outlier_rate=rate)
+            cals = {"APS014": calibrate_aps014(net, distance_m=CAL_DISTANCE_M, options=opt, rng=k)}
+            try:  # its distance sampling refuses a pair with too few ranges near the median
+                cals["TWS-IFE"] = calibrate_tws_ife(net, distance_m=CAL_DISTANCE_M, options=opt)
+            except DataValidationError:
+                failed += 1
+            for m, cal in cals.items():
+                err[m].append(np.asarray(cal.combined_delay_units) - net.true_combined_units[:3])
+                rng_err[m].append(np.concatenate([e for d, e in _range_test(net, cal, n_test).items() if d >= 3.0]))
+        row = {"outlier_rate": float(rate), "device_sets": n_sets, "TWS-IFE_refused_sets": failed}
+        for m in err:
+            if not err[m]:
+                continue
+            e, r = np.concatenate(err[m]), np.concatenate(rng_err[m])
+            row[f"{m}_delay_mean_error_units"] = float(e.mean())
+            row[f"{m}_delay_rms_units"] = float(np.sqrt(np.mean(e**2)))
+            row[f"{m}_range_median_m"] = float(np.median(r))
+            row[f"{m}_range_mean_abs_m"] = float(np.mean(np.abs(r)))
+        out.append(row)
+    return out
+
+
+#: how far above its group's median a range counts as a late (tail) range, m
+TAIL_MARGIN_M = 0.1
+
+
+def measured_tails(data_root=None, max_distance_m: float = 10.0) -> dict | None:
+    """The late-range share of measured DW1000 line-of-sight ranges (Hanyang 2025 static, one
+    group per session and distance up to ``max_distance_m``): what the tail sensitivity's
+    outlier rate is on hardware.  None where the data root has no hanyang2025."""
+    from ..io.importers import read_hanyang2025_static
+    from ..paths import data_root as _root
+
+    base = _root(data_root, required=False)
+    if base is None or not (base / "hanyang2025").exists():
+        return None
+    df = read_hanyang2025_static(base / "hanyang2025", errors="skip").frame
+    df = df[df["los"] & (df["true_distance_m"] <= max_distance_m)]
+    e = (df["measured_distance_m"] - df["true_distance_m"]).to_numpy()
+    key = df["session"].astype(str) + "|" + df["true_distance_m"].astype(str)
+    codes = np.unique(key.to_numpy(), return_inverse=True)[1]
+    n_g = int(codes.max()) + 1
+    med = np.array([np.median(e[codes == k]) for k in range(n_g)])
+    late = e > med[codes] + TAIL_MARGIN_M
+    share = np.bincount(codes, weights=late, minlength=n_g) / np.bincount(codes, minlength=n_g)
+    mean_minus_median = np.bincount(codes, weights=e, minlength=n_g) / np.bincount(codes, minlength=n_g) - med
+    return {"dataset": "hanyang2025 static, LOS", "max_distance_m": max_distance_m, "groups": n_g,
+            "ranges": int(e.size), "margin_m": TAIL_MARGIN_M, "late_share": float(late.mean()),
+            "late_share_max_group": float(share.max()),
+            "mean_minus_median_m_mean": float(mean_minus_median.mean()),
+            "mean_minus_median_m_max": float(np.abs(mean_minus_median).max())}
+
+
+def liu_tables(quick: bool, data_root=None) -> dict:
     """Seed 000 Tables II and III, the Monte Carlo and the cost per method: the report's numbers."""
     t_start = time.perf_counter()
     opt = load_antenna_delay_options()
@@ -241,6 +344,9 @@ def liu_tables(quick: bool) -> dict:
                         "spread_units": DELAY_SPREAD_UNITS, "seed": TRUE_DELAY_SEED,
                         "source": "Decawave DW1000 default TX/RX antenna delay 16436 units each; spread assumed"},
         "liu_table3": table3,
+        "paper_consistency": paper_consistency(),
+        "tail_sensitivity": tail_sensitivity(quick),
+        "measured_tails": measured_tails(data_root),
         "exchanges_and_time": cost,
         "delay_error_monte_carlo": delay_mc,
         "settings": {
@@ -257,14 +363,16 @@ def liu_tables(quick: bool) -> dict:
 
 
 class Config(BaseModel):
-    """No settings: the devices, seeds and campaign sizes are fixed (quick / full)."""
+    """The devices, seeds and campaign sizes are fixed (quick / full); the data root is only
+    read for the measured tails (``measured_tails``; skipped without hanyang2025)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
+    data_root: str | None = Field(None, description="data root holding hanyang2025/ (default: UWBML_DATA or ../shared/datasets)")
 
 
-def run(cfg: Config, out: Path, quick: bool = False) -> Report:  # noqa: ARG001 - no settings; the registry writes
+def run(cfg: Config, out: Path, quick: bool = False) -> Report:  # noqa: ARG001 - the registry writes
     """Seed 000 Tables II and III beside ours, the delay-error Monte Carlo and the cost per method."""
-    report = liu_tables(quick)
+    report = liu_tables(quick, cfg.data_root)
     return Report("calib_liu", report, markdown(report))
 
 
@@ -316,6 +424,36 @@ def markdown(r: dict) -> str:
             f"| {x['method']} | {x['distance_m']} | {x['ours_mean_m']:+.3f} | {x['ours_mean_abs_m']:.3f} | "
             f"{x['ours_std_m']:.3f} | {x['ours_iqr_m']:.3f} | {p[0]} | {p[1]} | {p[2]} |"
         )
+    pc = r.get("paper_consistency")
+    if pc:
+        lines += ["", "## Are the paper's Table II and Table III the same devices?", "",
+                  "Truth = the paper's Test-1 IFE delays, settings = its IFE or its Decawave (APS014) delays, "
+                  "ranged by our network at 3-9 m. A delay error moves the range by the same amount whatever "
+                  "else the hardware adds, so the two settings' Table III means must differ by the implied gap; "
+                  f"the paper's means allow at most {pc['paper_table3_gap_bound_m']:.2f} m.", "",
+                  "| devices | delay gap (units) | IFE settings mean (m) | Decawave settings mean (m) | implied gap (m) |",
+                  "|---|---|---|---|---|"]
+        lines += [f"| {x['devices']} | {x['delay_gap_units']:.0f} | {x['ife_settings_mean_m']:+.3f} | "
+                  f"{x['decawave_settings_mean_m']:+.3f} | {x['implied_gap_m']:+.3f} |" for x in pc["pairs"]]
+        lines += ["", f"Consistent: {pc['consistent']} (smallest implied gap {pc['min_implied_gap_m']:.2f} m). "
+                  "The paper's Decawave row of Table III cannot come from its Table II Decawave delays on the "
+                  "same devices under a delay model; the configuration of that test is not in the paper."]
+    ts = r.get("tail_sensitivity")
+    if ts:
+        lines += ["", "## Tail sensitivity: APS014 averages, TWS-IFE takes medians", "",
+                  "| late-path share | APS014 delay mean err (units) | APS014 rms | TWS-IFE mean err | TWS-IFE rms "
+                  "| TWS-IFE refused sets |", "|---|---|---|---|---|---|"]
+        for x in ts:
+            lines.append(f"| {x['outlier_rate']:.2f} | {x.get('APS014_delay_mean_error_units', float('nan')):+.1f} | "
+                         f"{x.get('APS014_delay_rms_units', float('nan')):.1f} | "
+                         f"{x.get('TWS-IFE_delay_mean_error_units', float('nan')):+.1f} | "
+                         f"{x.get('TWS-IFE_delay_rms_units', float('nan')):.1f} | {x['TWS-IFE_refused_sets']}/{x['device_sets']} |")
+    mt = r.get("measured_tails")
+    if mt:
+        lines += ["", f"Measured ({mt['dataset']}, <= {mt['max_distance_m']:.0f} m, {mt['ranges']} ranges in "
+                  f"{mt['groups']} groups): {100 * mt['late_share']:.2f} % of ranges lie more than "
+                  f"{mt['margin_m']:.1f} m above their group's median (worst group {100 * mt['late_share_max_group']:.1f} %); "
+                  f"mean - median {1000 * mt['mean_minus_median_m_mean']:.1f} mm on average."]
     lines += [
         "",
         "## Delay estimation error, Monte Carlo (DW units)",

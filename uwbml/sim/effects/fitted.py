@@ -43,6 +43,9 @@ __all__ = [
     "TabulatedBias",
     "link_covariate",
     "hat_basis",
+    "check_time_base",
+    "TIME_COLUMNS",
+    "WALL_CLOCK_S",
 ]
 
 _LINK_COLUMNS = {
@@ -239,6 +242,37 @@ class AnchorPositionError(RangeEffect):
         return self.result(off)
 
 
+#: time columns an effect may be a function of
+TIME_COLUMNS = ("time_s", "time_in_session_s")
+#: a time above this (1e8 s after 1970, i.e. March 1973) is a wall-clock (Unix) time: no session lasts years
+WALL_CLOCK_S = 1e8
+
+
+def check_time_base(what: str, covariate: str | None, anchors, t) -> None:
+    """Refuse an effect fitted on wall-clock times applied to relative times (and back).
+
+    ``anchors``: the effect's own times (a drift's reference, a step's change times, a curve's
+    knots, a lookup's cuts); ``t``: the links' values of ``covariate``.  An effect fitted on a
+    recording's Unix ``time_s`` describes that recording's calendar, not a device: on simulated
+    links (time from 0) it would add a drift of decades, or a step that never comes.
+    """
+    if covariate not in TIME_COLUMNS:
+        return
+    a = np.asarray(anchors, float)
+    a = a[np.isfinite(a)]
+    tt = np.asarray(t, float)
+    tt = tt[np.isfinite(tt)]
+    if a.size == 0 or tt.size == 0:
+        return
+    eff_abs, links_abs = bool(np.any(a > WALL_CLOCK_S)), bool(np.all(tt > WALL_CLOCK_S))
+    if eff_abs != links_abs:
+        which = "wall-clock (Unix) times" if eff_abs else "relative times"
+        raise InvalidValueError(
+            f"{what} of {covariate!r} was fitted on {which} ({float(a.min()):.6g} to {float(a.max()):.6g} s) but "
+            f"the links' {covariate} span {float(tt.min()):.6g} to {float(tt.max()):.6g} s. An effect of one "
+            "recording's calendar is not a device effect: refit it on time_in_session_s, or drop it from the model")
+
+
 @register_effect
 class TabulatedBias(RangeEffect):
     """A range offset tabulated over one covariate (m): a binned or per-level lookup.
@@ -280,6 +314,7 @@ class TabulatedBias(RangeEffect):
             return self.result(vals[inv.reshape(-1)] if uniq.size else np.zeros(len(links)))
         xv = pd.to_numeric(pd.Series(x), errors="coerce").to_numpy(float)
         cuts = np.asarray(p.cuts, float)
+        check_time_base("tabulated_bias", p.covariate, cuts, xv)
         codes = np.searchsorted(cuts, np.nan_to_num(xv), side="right")
         codes[~np.isfinite(xv)] = cuts.size + 1
         return self.result(np.asarray(p.means_m, float)[codes])
