@@ -13,7 +13,11 @@ Which checks validate and which only confirm a fit (markers ``fit_target`` / ``h
   detector parameters to thesis Table 3.3 and the office K-factor to P3 Table 3's peaks, delays
   and spreads): the Table 3.3 means and spreads, NLOS above LOS, the P3 Table 3 CIR statistics
   and their ordering, and the Table 3.3 spread band over 30 further seeds (late detections);
-* held out (never fitted): devices differing in one scene (metal, TDSR: not in the fit), the
+* held out (never fitted): the 3db's NLOS rows of Table 3.3 predicted by a fit on the DW1000's rows
+  only (configs/calibration/table33_holdout.json; means carry over, spreads do not), the 3db's
+  error quantiles against P2 Table VII's distributions (LOS and every IQR agree; the NLOS medians
+  do not, because Table VII's larger campaign has half of Table 3.3's bias), devices
+  differing in one scene (metal, TDSR: not in the fit), the
   P3 Table 3 CIR energy, the P3 Table 2 obstacle medians, and P3's "half of the NLOS errors
   under 15 cm".  Agreement there is evidence; on the fit targets it is only a consistency check.
 """
@@ -86,6 +90,101 @@ def test_same_scene_different_devices_give_different_errors():
     for a, b in (("dw1000", "3db"), ("dw1000", "tdsr"), ("3db", "tdsr")):
         # p < 1e-3 on 1000 vs 1000 samples: the distributions differ, not just the draws
         assert ks_2samp(errs[a], errs[b]).pvalue < 1e-3, (a, b)
+
+
+# ---- Table 3.3 split by device: fit the obstacles on the DW1000, predict the 3db -----------------
+#: what a DW1000-only fit does not carry over to the 3db (measured on the record's parameters)
+HOLDOUT_SHORTFALL = {
+    ("drywall", "mean"): "no mechanism for the negative drywall bias (the DW1000 fit is spread-only there): "
+                         "3db +0.18 m vs -0.04",
+    ("concrete", "std"): "the 3db's NLOS spread is set by its detection threshold, which only 3db NLOS rows "
+                         "constrain: 0.090-0.092 m over 5 seeds vs the band's 0.093 (Table 3.3: 0.14)",
+    ("human", "std"): "the same: 3db behind a body 0.16 m vs the band's 0.21 (Table 3.3: 0.32)",
+}
+
+
+@pytest.fixture(scope="module")
+def holdout_3db():
+    """3db NLOS errors with the parameters of the held-out fit (configs/calibration/table33_holdout.json:
+    `python experiments/calibrate_obstacles.py --out DIR --fit-devices dw1000 --start neutral
+    --holdout-record`): materials and K-factor fitted on the DW1000's rows of Table 3.3 only, from
+    neutral starts, the 3db's gain on its LOS row only and its threshold at the DW1000 manual's NTM."""
+    import json
+
+    from uwbml.channel.obstacles import Material, load_materials
+    from uwbml.devices import get_device
+    from uwbml.paths import config_dir
+
+    rec = json.loads((config_dir("calibration") / "table33_holdout.json").read_text())
+    assert rec["fit_devices"] == ["dw1000"] and rec["start"] == "neutral" and not rec["quick"]
+    par = rec["parameters"]
+    mats = dict(load_materials())
+    mats.update({k: Material.model_validate(v) for k, v in par["materials"].items()})
+    dev = get_device("3db")
+    p = par["devices"]["3db"]
+    dev = dev.model_copy(update={
+        "link": dev.link.model_copy(update={"processing_gain_db": p["link.processing_gain_db"]}),
+        "toa": dev.toa.model_copy(update={"noise_threshold_multiple": p["toa.noise_threshold_multiple"]})})
+    # seeds the fit never used (it used 1000-1001 and its own evaluation 7000-7031)
+    return {c: error_stats(p2_errors(dev, c, seed=800 + i, n_positions=300, repeats=2, materials=mats, k0_db=par["k0_db"]))
+            for i, c in enumerate(("drywall", "concrete", "human"))}
+
+
+def _holdout_cases():
+    return [pytest.param(c, w, marks=pytest.mark.xfail(reason=HOLDOUT_SHORTFALL[c, w], strict=True))
+            if (c, w) in HOLDOUT_SHORTFALL else (c, w) for c in ("drywall", "concrete", "human") for w in ("mean", "std")]
+
+
+@pytest.mark.held_out
+@pytest.mark.parametrize(("cond", "what"), _holdout_cases())
+def test_3db_nlos_predicted_from_a_dw1000_only_fit(holdout_3db, cond, what):
+    m, sd, _ = holdout_3db[cond]
+    ref_m, ref_sd, _ = THESIS_TABLE_3_3["3db"][cond]
+    if what == "mean":
+        assert abs(m - ref_m) <= 0.05, f"3db {cond}: mean {m:.3f} vs thesis {ref_m:.2f}"
+    else:
+        assert ref_sd / 1.5 <= sd <= ref_sd * 1.5, f"3db {cond}: std {sd:.3f} vs thesis {ref_sd:.2f}"
+
+
+# ---- P2 Table VII: the 3db error distributions of a larger campaign ----------------------------
+#: bands fixed before the comparison: the median within 0.1 m (twice Table 3.3's mean band: Table VII
+#: pools more locations and walls of 25.5-67.5 cm) and the IQR within Table 3.3's spread factor 1.5
+VII_MEDIAN_BAND_M, VII_IQR_FACTOR = 0.1, 1.5
+VII_SHORTFALL = {
+    "drywall": "no mechanism for the negative drywall bias: simulated median +0.06 m vs Table VII -0.04",
+    "concrete": "Table VII's pooled campaign has about half of Table 3.3's bias (its mean 0.28 m vs Table 3.3's "
+                "0.46 for the same device), and the simulator is fitted to Table 3.3: median 0.46 vs 0.26 m",
+    "human": "the same: Table VII mean 0.25 m vs Table 3.3's 0.55; simulated median 0.60 vs 0.18 m",
+}
+
+
+@pytest.fixture(scope="module")
+def p2_3db_quantiles():
+    return {c: np.quantile(p2_errors("3db", c, seed=820 + i, n_positions=300, repeats=2), [0.25, 0.5, 0.75])
+            for i, c in enumerate(("los", "drywall", "concrete", "human"))}
+
+
+def _vii_cases():
+    out = []
+    for c in ("los", "drywall", "concrete", "human"):
+        out.append(pytest.param(c, "median", marks=pytest.mark.xfail(reason=VII_SHORTFALL[c], strict=True))
+                   if c in VII_SHORTFALL else (c, "median"))
+        out.append((c, "iqr"))
+    return out
+
+
+@pytest.mark.held_out
+@pytest.mark.parametrize(("cond", "what"), _vii_cases())
+def test_3db_errors_against_p2_table_vii(p2_3db_quantiles, cond, what):
+    from uwbml.sim.empirical import error_distribution
+
+    q25, q50, q75 = p2_3db_quantiles[cond]
+    r25, r50, r75 = error_distribution(cond).ppf([0.25, 0.5, 0.75])
+    if what == "median":
+        assert abs(q50 - r50) <= VII_MEDIAN_BAND_M, f"{cond}: median {q50:.3f} vs Table VII {r50:.3f}"
+    else:
+        iqr, ref = q75 - q25, r75 - r25
+        assert ref / VII_IQR_FACTOR <= iqr <= ref * VII_IQR_FACTOR, f"{cond}: IQR {iqr:.3f} vs Table VII {ref:.3f}"
 
 
 # ---- P3 Table 3: CIR statistics ------------------------------------------------------------

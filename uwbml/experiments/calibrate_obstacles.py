@@ -63,8 +63,9 @@ from ..evaluation.reference import P3_TABLE_3
 from ..evaluation.report import Report
 from ..paths import config_dir
 
-__all__ = ["DEVICES", "DEVICE_BOUNDS", "MATERIAL_STAGES", "SPREAD_ONLY", "STAGES", "TABLE_3_3", "Config", "Fit",
-           "loss", "markdown", "run", "summary", "write_back"]
+__all__ = ["DEVICES", "DEVICE_BOUNDS", "EVAL_SEED", "MATERIAL_STAGES", "NEUTRAL_START", "PRIOR_NTM", "SPREAD_ONLY",
+           "STAGES", "TABLE_3_3", "Config", "Fit", "evaluate", "in_bands", "loss", "markdown", "parameters", "run",
+           "summary", "write_back"]
 
 #: thesis Table 3.3: (mean, std, IQR) in metres
 TABLE_3_3 = {
@@ -113,6 +114,33 @@ def loss(stats, ref, use_mean: bool = True) -> float:
     return base + hinge
 
 
+#: the ``neutral`` start of a held-out fit (``start: neutral``): round values of every fitted key, chosen
+#: before any fit and not read from Table 3.3 or from the fitted configs (a slab delays a few
+#: centimetres and takes a few dB; a body takes tens of dB and its creeping wave comes tens of
+#: centimetres late; both chips start at the same processing gain)
+NEUTRAL_START = {
+    "drywall": {"excess_delay_m.mean": 0.1, "excess_delay_m.std": 0.05, "direct_attenuation_db.mean": 3.0,
+                "multipath_attenuation_db.mean": 3.0},
+    "concrete": {"excess_delay_m.mean": 0.1, "excess_delay_m.std": 0.05, "direct_attenuation_db.mean": 3.0,
+                 "multipath_attenuation_db.mean": 3.0},
+    "human": {"direct_attenuation_db.mean": 20.0, "early_block_ns": 1.0, "diffraction.relative_gain_db.mean": -6.0,
+              "diffraction.excess_delay_m.mean": 0.3, "diffraction.excess_delay_m.std": 0.2},
+    "devices": {"link.processing_gain_db": 45.0},
+}
+#: the 3db's detection threshold where no 3db NLOS row is fitted: the DW1000 user manual's
+#: recommended NTM (sec. 2.5.5.4; the 3db's own detector is not published)
+PRIOR_NTM = 13.0
+#: the acceptance bands of issue 2: mean within 0.05 m, std within a factor 1.5
+MEAN_BAND_M, STD_FACTOR = 0.05, 1.5
+
+
+def in_bands(stats, ref) -> dict:
+    """Whether simulated (mean, std, IQR) lie in the acceptance bands around Table 3.3's."""
+    m, sd, _ = stats
+    mr, sr, _ = ref
+    return {"mean_ok": bool(abs(m - mr) <= MEAN_BAND_M), "std_ok": bool(sr / STD_FACTOR <= sd <= sr * STD_FACTOR)}
+
+
 #: conditions whose mean the model cannot reach (see docs/simulator.md): fit the spread only.
 #: Behind drywall the thesis measured slightly *negative* errors, which no mechanism of the
 #: model produces; chasing that mean would only shrink the spread the slab adds.
@@ -133,13 +161,26 @@ def _with(mat: Material, **upd) -> Material:
 class Fit:
     """The fit's state: the current materials, devices and office K-factor, and the record."""
 
-    def __init__(self, quick: bool):
+    def __init__(self, quick: bool, fit_devices=DEVICES, start: str = "configs"):
         self.n_positions = 8 if quick else 24
         self.repeats = 3 if quick else 5
         self.maxiter = 40 if quick else 120
+        #: the devices whose NLOS rows of Table 3.3 the material stages fit (LOS fits every device's gain)
+        self.fit_devices = tuple(fit_devices)
+        self.start = start
         self.materials = dict(load_materials())
         base = {d: get_device(d) for d in DEVICES}
         self.devices = dict(base)
+        if start == "neutral":  # nothing fitted to Table 3.3 survives in the start
+            for name, vals in NEUTRAL_START.items():
+                if name in self.materials:
+                    self.materials[name] = _with(self.materials[name], **vals)
+            for d in DEVICES:
+                self.devices[d] = _dev(self.devices[d], gain=NEUTRAL_START["devices"]["link.processing_gain_db"])
+            if "3db" not in self.fit_devices:
+                dev = self.devices["3db"]
+                self.devices["3db"] = dev.model_copy(update={"toa": dev.toa.model_copy(
+                    update={"noise_threshold_multiple": PRIOR_NTM})})
         env = yaml.safe_load((config_dir("channel") / "environments.yaml").read_text())
         self.k0_db = float(env["office_los"]["k0_db"])
         self.record: dict = {"stages": {}}
@@ -160,7 +201,8 @@ class Fit:
 
     def objective(self, condition: str, **kw) -> float:
         st = self.stats(condition, **kw)
-        return sum(loss(st[d], TABLE_3_3[d][condition], use_mean=condition not in SPREAD_ONLY) for d in DEVICES)
+        devs = DEVICES if condition == "los" else self.fit_devices
+        return sum(loss(st[d], TABLE_3_3[d][condition], use_mean=condition not in SPREAD_ONLY) for d in devs)
 
     def stage_p3_cir(self):
         """K-factor of the office environment from P3 Table 3 (CIR statistics of DW3000, 3db,
@@ -210,6 +252,10 @@ class Fit:
     def stage_material(self, name: str, keys: list[str], steps: list[float]):
         """Fit material ``name``; keys ``dev:<id>:<section>.<field>`` fit device parameters too."""
         mat0 = self.materials[name]
+        # a device parameter is fitted only where that device's NLOS rows are
+        kept = [(k, st) for k, st in zip(keys, steps, strict=True)
+                if not k.startswith("dev:") or k.split(":")[1] in self.fit_devices]
+        keys, steps = [k for k, _ in kept], [st for _, st in kept]
         mkeys = [k for k in keys if not k.startswith("dev:")]
         dkeys = [k for k in keys if k.startswith("dev:")]
 
@@ -326,6 +372,24 @@ class Config(BaseModel):
     dry_run: bool = Field(
         True, description="fit without writing configs/ (the default); --no-dry-run writes the fitted values into "
                           "configs/ (devices, environments, materials, calibration/table33_fit.json) after every stage")
+    fit_devices: tuple[Literal["dw1000", "3db"], ...] = Field(
+        DEVICES, description="devices whose NLOS rows of Table 3.3 the material stages fit; the others are held out "
+                             "(evaluated, never fitted). A held-out fit never writes configs/")
+    start: Literal["configs", "neutral"] = Field(
+        "configs", description="start from the fitted configs, or from NEUTRAL_START (a held-out fit must not start "
+                               "from values fitted to what it holds out)")
+    holdout_record: bool = Field(
+        False, description="write the held-out fit's parameters and evaluation to "
+                           "configs/calibration/table33_holdout.json (what tests/test_generator_vs_seeds.py re-checks)")
+
+    @field_validator("fit_devices", mode="before")
+    @classmethod
+    def _split_devices(cls, v: Any) -> Any:
+        if isinstance(v, str):
+            v = [v]
+        if isinstance(v, (list, tuple)):
+            return tuple(s.strip() for item in v for s in (item.split(",") if isinstance(item, str) else [item]) if s != "")
+        return v
 
     @field_validator("stages", mode="before")
     @classmethod
@@ -340,7 +404,13 @@ class Config(BaseModel):
 
 def run(cfg: Config, out: Path, quick: bool = False) -> Report:  # noqa: ARG001 - out: the registry writes
     """Run the stages in order; write configs/ only when ``cfg.dry_run`` is False."""
-    fit = Fit(quick)
+    held = [d for d in DEVICES if d not in cfg.fit_devices]
+    if held and not cfg.dry_run:
+        raise ConfigError(f"a held-out fit (fit_devices={list(cfg.fit_devices)}) never writes configs/: drop --no-dry-run")
+    if held and cfg.start != "neutral":
+        raise ConfigError("a held-out fit must start from neutral values (start: neutral): the configs were fitted "
+                          f"to the held-out rows of {held}")
+    fit = Fit(quick, cfg.fit_devices, cfg.start)
     history, written = [], []
     for name in cfg.stages:
         if name == "los":
@@ -357,8 +427,48 @@ def run(cfg: Config, out: Path, quick: bool = False) -> Report:  # noqa: ARG001 
     if not cfg.dry_run:
         print("configs updated", file=sys.stderr, flush=True)
     data = {"stages": fit.record["stages"], "history": history, "k0_db": fit.k0_db, "written": written,
-            "dry_run": cfg.dry_run}
+            "dry_run": cfg.dry_run, "fit_devices": list(cfg.fit_devices), "start": cfg.start}
+    if held:
+        data["evaluation"] = evaluate(fit)
+        data["parameters"] = parameters(fit)
+        if cfg.holdout_record:
+            rec = config_dir() / "calibration" / "table33_holdout.json"
+            rec.write_text(json.dumps({"fit_devices": list(cfg.fit_devices), "start": cfg.start, "quick": quick,
+                                       "parameters": data["parameters"], "evaluation": data["evaluation"]},
+                                      indent=2) + "\n")
+            data["written"] = [str(rec)]
     return Report("calibrate_obstacles", data, markdown(data))
+
+
+def parameters(fit: Fit) -> dict:
+    """The fitted values a held-out check needs to rebuild the simulator: materials, device gains
+    and thresholds, the office K-factor."""
+    return {"materials": {m: fit.materials[m].model_dump(exclude_defaults=True, mode="json") for m in TABLE_3_3["dw1000"]
+                          if m != "los"},
+            "devices": {d: {"link.processing_gain_db": float(fit.devices[d].link.processing_gain_db),
+                            "toa.noise_threshold_multiple": float(fit.devices[d].toa.noise_threshold_multiple)}
+                        for d in DEVICES},
+            "k0_db": float(fit.k0_db)}
+
+
+#: the held-out evaluation's seeds: other than every seed the fit used (1000 + device index)
+EVAL_SEED = 7000
+
+
+def evaluate(fit: Fit) -> list[dict]:
+    """Every device and condition of Table 3.3 with the fitted parameters, on seeds the fit never
+    used: simulated (mean, std, IQR), Table 3.3's, the bands, and whether the row was fitted."""
+    rows = []
+    for k, cond in enumerate(TABLE_3_3["dw1000"]):
+        n_pos = fit.n_positions * (5 if cond == "human" else 2) // 2
+        for i, d in enumerate(DEVICES):
+            st = error_stats(p2_errors(fit.devices[d], cond, materials=fit.materials, k0_db=fit.k0_db,
+                                       n_positions=n_pos, repeats=fit.repeats, seed=EVAL_SEED + 10 * k + i))
+            ref = TABLE_3_3[d][cond]
+            rows.append({"device": d, "condition": cond, "role": "fit" if cond == "los" or d in fit.fit_devices else "held_out",
+                         "mean_m": st[0], "std_m": st[1], "iqr_m": st[2], "table_mean_m": ref[0], "table_std_m": ref[1],
+                         "table_iqr_m": ref[2], **in_bands(st, ref)})
+    return rows
 
 
 def markdown(rep: dict) -> str:
@@ -370,6 +480,13 @@ def markdown(rep: dict) -> str:
         r = h["record"]
         fitted = ", ".join(f"`{key}` = {x:.4g}" for key, x in zip(r["keys"], r["x"], strict=True))
         L.append(f"| {k} | {h['stage']} | {r['loss']:.3f} | {fitted} |")
+    if rep.get("evaluation"):
+        L += ["", f"Held-out evaluation (fitted on the NLOS rows of {', '.join(rep['fit_devices'])} only, from the "
+              f"{rep['start']} start; every row re-simulated on seeds the fit never used), metres:", "",
+              "| device | condition | role | mean | std | Table 3.3 mean | std | mean in band | std in band |",
+              "|---|---|---|---|---|---|---|---|---|"]
+        L += [f"| {r['device']} | {r['condition']} | {r['role']} | {r['mean_m']:+.3f} | {r['std_m']:.3f} | "
+              f"{r['table_mean_m']:+.2f} | {r['table_std_m']:.2f} | {r['mean_ok']} | {r['std_ok']} |" for r in rep["evaluation"]]
     rows = [(name, d, r["stats"][d]) for name, r in rep["stages"].items() if name in TABLE_3_3["dw1000"] for d in DEVICES]
     if rows:
         L += ["", "Ranging error after the fit (last run of each stage) vs thesis Table 3.3, metres:", "",
