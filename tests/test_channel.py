@@ -101,6 +101,34 @@ def test_ndp_removes_the_direct_path_and_ground_ray_follows_geometry():
     assert not np.any(ch_off.kind == RAY_GROUND)
 
 
+def test_ground_roughness_scales_the_ground_ray_only():
+    # the roughness factor exp(-8 (pi h sin psi / lambda)^2) multiplies the ground ray's amplitude and
+    # nothing else: same seed, same rays, the ground gains in the ratio of the factor
+    n = 40
+    d = np.linspace(2, 60, n)
+    kw = dict(horizontal_distance_m=d, height_a_m=np.full(n, 1.5), height_b_m=np.ones(n))
+    env = "outdoor_los"
+    smooth = propagate(d, np.full(n, "los"), 6.4896e9, 4, config=ChannelConfig(environment=env, ground={"roughness_m": 0.0}), **kw)
+    rough = propagate(d, np.full(n, "los"), 6.4896e9, 4, config=ChannelConfig(environment=env, ground={"roughness_m": 0.2}), **kw)
+    g = smooth.kind == RAY_GROUND
+    np.testing.assert_array_equal(smooth.gain[~g], rough.gain[~g])
+    np.testing.assert_array_equal(smooth.delay_s, rough.delay_s)
+    _, _, psi = ground_reflection(d, np.full(n, 1.5), np.ones(n))
+    lam = SPEED_OF_LIGHT_M_S / 6.4896e9
+    rho = np.exp(-8 * (np.pi * 0.2 * np.sin(psi) / lam) ** 2)
+    np.testing.assert_allclose(rough.gain[g], smooth.gain[g] * rho, rtol=1e-12)
+    assert rho[0] < 1e-6 and 0.05 < rho[-1] < 0.1  # steep at 2 m nothing is left; grazing at 60 m, 8 %
+    # None: the environment's value (outdoor_los sets 0.2 m, fitted by `uwbml run ground_hanyang`)
+    default = propagate(d, np.full(n, "los"), 6.4896e9, 4, config=ChannelConfig(environment=env), **kw)
+    np.testing.assert_array_equal(default.gain, rough.gain)
+    office = propagate(d, np.full(n, "los"), 6.4896e9, 4, config=ChannelConfig(environment="office_los"), **kw)
+    office0 = propagate(d, np.full(n, "los"), 6.4896e9, 4,
+                        config=ChannelConfig(environment="office_los", ground={"roughness_m": 0.0}), **kw)
+    np.testing.assert_array_equal(office.gain, office0.gain)  # indoors: a smooth floor
+    with pytest.raises(ValueError):
+        ChannelConfig(ground={"roughness_m": -0.1})
+
+
 def test_path_loss_gives_link_loss_at_long_range():
     """Distance-dependent SNR: a DW1000 link fades out in the hundreds of metres."""
     from uwbml.devices import get_device

@@ -15,7 +15,7 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from uwbml.channel.link import ChannelConfig, propagate
+from uwbml.channel.link import ChannelConfig, GroundConfig, propagate
 from uwbml.channel.sv import generate_sv, list_environments, load_environment, sv_rays
 from uwbml.devices import get_device
 from uwbml.devices.profile import PulseTemplate
@@ -100,7 +100,10 @@ def test_threads_fresh_channels_effects_and_far_links_match(n_threads):
 
 @pytest.mark.parametrize("environment", [e for e in list_environments() if e != "outdoor_nlos_farm"])
 def test_every_environment_matches(environment):
-    cfg = SimulationConfig(store_cir=True, channel=ChannelConfig(environment=environment))
+    # the legacy code has a smooth ground only: an environment's fitted roughness is set to 0 here
+    # (tests/test_channel.py checks what the roughness changes)
+    cfg = SimulationConfig(store_cir=True, channel=ChannelConfig(environment=environment,
+                                                                 ground=GroundConfig(roughness_m=0.0)))
     new, old = _both(_links(300, 14, ("los", "human", "concrete")), "dw1000", 15, cfg)
     assert_same_result(new, old)
 

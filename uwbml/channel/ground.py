@@ -7,7 +7,7 @@ import numpy as np
 from ..errors import InvalidValueError
 from .pathloss import SPEED_OF_LIGHT_M_S
 
-__all__ = ["ground_reflection", "ground_excess_delay_s", "fresnel_reflection"]
+__all__ = ["ground_reflection", "ground_excess_delay_s", "fresnel_reflection", "roughness_factor"]
 
 
 def ground_excess_delay_s(horizontal_distance_m, height_a_m, height_b_m) -> np.ndarray:
@@ -44,6 +44,24 @@ def fresnel_reflection(grazing_angle_rad, eps_r: complex, polarisation: str = "v
     if polarisation == "horizontal":
         return (s - root) / (s + root)
     raise InvalidValueError(f"polarisation must be 'vertical' or 'horizontal', got {polarisation!r}")
+
+
+def roughness_factor(grazing_angle_rad, roughness_m: float, centre_freq_hz: float) -> np.ndarray:
+    """Share of the specular (coherent) reflection a rough surface keeps.
+
+    ``rho = exp(-8 (pi h sin psi / lambda)^2)`` for irregularities of rms height ``h`` at grazing
+    angle ``psi`` (the Ament / Rayleigh scattering-loss factor of a Gaussian rough surface, e.g.
+    Rappaport, *Wireless Communications*, 2nd ed., sec. 4.7.1, eq. 4.60).  1 for a smooth floor,
+    towards 0 where ``h sin psi`` approaches the wavelength.
+
+    >>> float(roughness_factor(0.0, 0.1, 6.5e9))
+    1.0
+    """
+    if roughness_m < 0:
+        raise InvalidValueError(f"roughness_m must be >= 0, got {roughness_m}")
+    lam = SPEED_OF_LIGHT_M_S / float(centre_freq_hz)
+    psi = np.asarray(grazing_angle_rad, dtype=float)
+    return np.exp(-8.0 * (np.pi * roughness_m * np.sin(psi) / lam) ** 2)
 
 
 def ground_reflection(

@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from ..errors import ConfigError, InvalidValueError
 from ..paths import config_dir
 from ..rng import RNGLike, as_generator
-from .ground import ground_reflection
+from .ground import ground_reflection, roughness_factor
 from .obstacles import Material, load_materials
 from .pathloss import SPEED_OF_LIGHT_M_S, free_space_path_loss_db, multipath_to_direct_ratio_db
 from .reverb import DiffuseTail, diffuse_tail_rays
@@ -49,6 +49,11 @@ class GroundConfig(BaseModel):
     enabled: bool = True
     eps_r: float = Field(default=5.0, gt=1.0, description="relative permittivity of the floor (concrete ~5)")
     polarisation: str = "vertical"
+    roughness_m: float | None = Field(
+        default=None, ge=0.0, le=1.0,
+        description="rms height of the ground's irregularities (m); the coherent reflection is scaled by the "
+                    "roughness factor exp(-8 (pi h sin psi / lambda)^2).  None: the environment's "
+                    "ground_roughness_m (environments.yaml; 0, a smooth floor, where it sets none)")
 
 
 class ChannelConfig(BaseModel):
@@ -298,9 +303,12 @@ def propagate(
         gains.append(t_gain)
         kinds.append(np.full(len(t_row), RAY_DIFFUSE, np.int8))
     if cfg.ground.enabled and horizontal_distance_m is not None and height_a_m is not None and height_b_m is not None:
-        gd, gg, _ = ground_reflection(
+        gd, gg, psi = ground_reflection(
             horizontal_distance_m, height_a_m, height_b_m, eps_r=cfg.ground.eps_r, polarisation=cfg.ground.polarisation
         )
+        rough = cfg.ground.roughness_m if cfg.ground.roughness_m is not None else float(env.get("ground_roughness_m", 0.0))
+        if rough > 0:
+            gg = gg * roughness_factor(psi, rough, centre_freq_hz)
         # the reflected ray crosses the same obstruction as the direct one
         rows.append(np.arange(n))
         taus.append(tof + gd + dp_delay)

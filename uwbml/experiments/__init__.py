@@ -30,6 +30,7 @@ EXPERIMENTS: dict[str, str] = {
     "closed_loop_kolakowski": "uwbml.experiments.closed_loop_kolakowski",
     "cross_dataset": "uwbml.experiments.cross_dataset",
     "cross_platform": "uwbml.experiments.cross_platform",
+    "ground_hanyang": "uwbml.experiments.ground_hanyang",
     "hanyang_dynamic": "uwbml.experiments.hanyang_dynamic",
     "measure_error_correlation": "uwbml.experiments.measure_error_correlation",
     "open_world": "uwbml.experiments.open_world",

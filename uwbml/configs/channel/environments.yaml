@@ -17,5 +17,10 @@ residential_los: {sv: residential_los, k0_db: 6.0, shadowing_db: 2.22}
 residential_nlos: {sv: residential_nlos, k0_db: -6.0, shadowing_db: 3.51}
 industrial_los:  {sv: industrial_los,  k0_db: 6.0, shadowing_db: 6.0}
 industrial_nlos: {sv: industrial_nlos, k0_db: -6.0, shadowing_db: 6.0}
-outdoor_los:     {sv: outdoor_los,     k0_db: 6.0, shadowing_db: 0.83}
+# ground_roughness_m (default 0, a smooth floor): rms height of the ground's irregularities; the
+#   coherent ground reflection keeps exp(-8 (pi h sin psi / lambda)^2) of its amplitude
+#   (uwbml.channel.ground.roughness_factor).  outdoor_los: fitted to the Hanyang 2025 LOS ranges at anchor
+#   heights 0.5/1.0/1.5/2.0 m (`uwbml run ground_hanyang`; loss flat from 0.15 to 0.3 m, minimum 0.2);
+#   at the six held-out heights the share of lost or > 0.5 m-off ranges went 8.4 % -> 0.6 % (measured 0.01 %).
+outdoor_los:     {sv: outdoor_los,     k0_db: 6.0, shadowing_db: 0.83, ground_roughness_m: 0.2}
 outdoor_nlos:    {sv: outdoor_nlos,    k0_db: -6.0, shadowing_db: 2.0}
