@@ -22,3 +22,12 @@ def test_quick_table6_rotating_initiators_beat_fixed(tmp_path):
         # P95's sampling spread over 800 slots without accepting "no difference"
         assert cell[(pos, 10, "ci_cr")]["p95_cm"] < 0.85 * cell[(pos, 10, "fi_cr")]["p95_cm"]
         assert cell[(pos, 10, "fi_cr")]["paper_p95_cm"] is not None
+    # issue 19: where the gap to P6 is.  LOS at P1 matches P6 Table 5 (quick run: mean squared log
+    # ratio 0.014, ratios 0.77-1.16; 0.05 allows ratios of 0.8-1.25 throughout), so the Table 6 gap
+    # is the obstruction: fitted on P1 (one panel) its misfit falls 1.64 -> 0.04 (bound: a tenth), and
+    # on P4 (held out: two panels) 0.63 -> 0.36
+    ol = json.loads((tmp_path / "report.json").read_text())["obstruction_loop"]
+    assert ol["los_misfit"] < 0.05
+    assert ol["fitted"]["p1_misfit"] < ol["default"]["p1_misfit"] / 10
+    assert ol["fitted"]["p4_misfit"] < ol["default"]["p4_misfit"]
+    assert ol["fitted_delta_m"][0] + ol["fitted_delta_m"][1] < sum(ol["default"]["delta_m"])
