@@ -38,3 +38,6 @@ def test_fit_on_four_heights_removes_the_ground_nulls_at_the_six_held_out(tmp_pa
     assert ho["failed_share_before"] > 0.04 and ho["failed_share_after"] < ho["failed_share_before"] / 4
     assert ho["cells_failing_over_10pct_after"] < ho["cells_failing_over_10pct_before"] / 2
     assert ho["failed_share_meas"] < 0.005
+    # never fitted: the median error per distance (the level bias, -0.07 to +0.3 m over 2-60 m) follows
+    # the measured one within a few cm after one constant offset (full run: 3.4 cm, correlation 0.91)
+    assert ho["median_residual_m"] < 0.06 and ho["median_corr"] > 0.8

@@ -170,6 +170,9 @@ def run(cfg: Config, out: Path, quick: bool = False) -> Report:  # noqa: ARG001 
                      "worst_cell_failed_after": float(c["failed_share_after"].max()),
                      "cells_failing_over_10pct_before": int((c["failed_share_before"] > 0.1).sum()),
                      "cells_failing_over_10pct_after": int((c["failed_share_after"] > 0.1).sum()),
+                     # the range error per distance, never fitted: the median after a constant offset
+                     # (an antenna delay the simulated chip does not share)
+                     **_median_agreement(c),
                      "loss_before": fit_loss(before[before["height_m"].isin(hs)], mm),
                      "loss_after": fit_loss(after[after["height_m"].isin(hs)], mm),
                      })
@@ -179,6 +182,14 @@ def run(cfg: Config, out: Path, quick: bool = False) -> Report:  # noqa: ARG001 
             "settings": {"quick": quick, "positions_per_cell": n_pos, "repeats": rep, "outlier_m": OUTLIER_M,
                          "device": "dw1000", "environment": "outdoor_los"}}
     return Report("ground_hanyang", data, markdown(data))
+
+
+def _median_agreement(c: pd.DataFrame) -> dict:
+    d = (c["median_meas_m"] - c["median_m_after"]).to_numpy(float)
+    ok = np.isfinite(d)
+    off = float(np.median(d[ok]))
+    return {"median_offset_m": off, "median_residual_m": float(np.mean(np.abs(d[ok] - off))),
+            "median_corr": float(np.corrcoef(c["median_meas_m"].to_numpy(float)[ok], c["median_m_after"].to_numpy(float)[ok])[0, 1])}
 
 
 def summary(rep: dict) -> dict:
@@ -197,6 +208,11 @@ def markdown(r: dict) -> str:
           f"| {100 * s['failed_share_after']:.2f} % | {100 * s['worst_cell_failed_before']:.0f} % "
           f"| {100 * s['worst_cell_failed_after']:.0f} % | {s['cells_failing_over_10pct_before']} "
           f"| {s['cells_failing_over_10pct_after']} | {s['loss_before']:.3f} | {s['loss_after']:.3f} |"
+          for s in r["summary"]]
+    L += ["", "Range error per distance (never fitted): the measured median error per cell against the simulated "
+          "one after the fit, less a constant offset (an antenna delay the simulated chip does not share):", "",
+          "| part | offset (m) | mean abs residual (m) | correlation |", "|---|---|---|---|"]
+    L += [f"| {s['part']} | {s['median_offset_m']:+.3f} | {s['median_residual_m']:.3f} | {s['median_corr']:.2f} |"
           for s in r["summary"]]
     L += ["", f"Failed: a range lost, or more than {r['settings']['outlier_m']} m from its (height, distance) cell's "
           "median. The loss is the mean over cells of the squared failed-share misfit, per 5 %.", ""]
