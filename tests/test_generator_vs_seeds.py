@@ -107,7 +107,8 @@ HOLDOUT_SHORTFALL = {
 def holdout_3db():
     """3db NLOS errors with the parameters of the held-out fit (configs/calibration/table33_holdout.json:
     `python experiments/calibrate_obstacles.py --out DIR --fit-devices dw1000 --start neutral
-    --holdout-record`): materials and K-factor fitted on the DW1000's rows of Table 3.3 only, from
+    --p3-fit-devices dw3000 3db --holdout-record`): materials fitted on the DW1000's rows of Table 3.3
+    only and the K-factor on P3 Table 3's DW3000 and 3db rows, from
     neutral starts, the 3db's gain on its LOS row only and its threshold at the DW1000 manual's NTM."""
     import json
 
@@ -117,6 +118,7 @@ def holdout_3db():
 
     rec = json.loads((config_dir("calibration") / "table33_holdout.json").read_text())
     assert rec["fit_devices"] == ["dw1000"] and rec["start"] == "neutral" and not rec["quick"]
+    assert rec["p3_fit_devices"] == ["dw3000", "3db"]
     par = rec["parameters"]
     mats = dict(load_materials())
     mats.update({k: Material.model_validate(v) for k, v in par["materials"].items()})
@@ -206,6 +208,25 @@ def test_cir_statistics_within_factor_2_of_p3_table_3(p3_stats, stat):
     for d in P3_DEVICES:
         sim, ref = p3_stats[d][stat], P3_TABLE_3[d][stat]
         assert ref / 2 <= sim <= ref * 2, f"{d} {stat}: {sim:.2f} vs P3 {ref}"
+
+
+@pytest.mark.held_out
+def test_tdsr_cir_statistics_from_a_k_factor_fitted_without_it():
+    # the office K-factor of the held-out record was fitted on P3 Table 3's DW3000 and 3db rows only
+    # (`--p3-fit-devices dw3000 3db`); the TDSR's row is predicted, within the same factor 2 as the fit
+    # targets, on seeds the fit never used (it used 2000-2002)
+    import json
+
+    from uwbml.evaluation.campaigns import p3_cir_stats
+    from uwbml.evaluation.reference import P3_TABLE_3
+    from uwbml.paths import config_dir
+
+    rec = json.loads((config_dir("calibration") / "table33_holdout.json").read_text())
+    assert "tdsr" not in rec["p3_fit_devices"]
+    st = p3_cir_stats("tdsr", seed=2700, n_positions=24, repeats=2, k0_db=rec["parameters"]["k0_db"])
+    for stat in ("n_peaks", "first_last_ns", "med_ns", "rms_ns"):
+        ref = P3_TABLE_3["tdsr"][stat]
+        assert ref / 2 <= st[stat] <= ref * 2, f"tdsr {stat}: {st[stat]:.2f} vs P3 {ref}"
 
 
 @pytest.mark.fit_target

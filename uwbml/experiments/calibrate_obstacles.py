@@ -161,12 +161,14 @@ def _with(mat: Material, **upd) -> Material:
 class Fit:
     """The fit's state: the current materials, devices and office K-factor, and the record."""
 
-    def __init__(self, quick: bool, fit_devices=DEVICES, start: str = "configs"):
+    def __init__(self, quick: bool, fit_devices=DEVICES, start: str = "configs", p3_fit_devices=None):
         self.n_positions = 8 if quick else 24
         self.repeats = 3 if quick else 5
         self.maxiter = 40 if quick else 120
         #: the devices whose NLOS rows of Table 3.3 the material stages fit (LOS fits every device's gain)
         self.fit_devices = tuple(fit_devices)
+        #: the devices of P3 Table 3 the K-factor stage fits (the others are held out)
+        self.p3_fit_devices = tuple(p3_fit_devices) if p3_fit_devices else tuple(P3_TABLE_3)
         self.start = start
         self.materials = dict(load_materials())
         base = {d: get_device(d) for d in DEVICES}
@@ -218,6 +220,8 @@ class Fit:
         def f(k0):
             tot = 0.0
             for i, (d, ref) in enumerate(P3_TABLE_3.items()):
+                if d not in self.p3_fit_devices:
+                    continue
                 st = p3_cir_stats(devs[d], seed=2000 + i, n_positions=self.n_positions // 2, materials=self.materials, k0_db=float(k0))
                 tot += sum((np.log(max(st[k], 1e-3) / ref[k]) / 0.3) ** 2 for k in keys)
             return tot
@@ -226,7 +230,8 @@ class Fit:
         self.k0_db = float(res.x)
         stats = {d: p3_cir_stats(devs[d], seed=2000 + i, n_positions=self.n_positions // 2, materials=self.materials, k0_db=self.k0_db)
                  for i, d in enumerate(P3_TABLE_3)}
-        self.record["stages"]["p3_cir"] = {"keys": ["office_los.k0_db"], "x": [self.k0_db], "loss": float(res.fun), "stats": stats}
+        self.record["stages"]["p3_cir"] = {"keys": ["office_los.k0_db"], "x": [self.k0_db], "loss": float(res.fun), "stats": stats,
+                                           "fit_devices": list(self.p3_fit_devices)}
 
     def stage_los(self):
         def unpack(x):
@@ -375,6 +380,8 @@ class Config(BaseModel):
     fit_devices: tuple[Literal["dw1000", "3db"], ...] = Field(
         DEVICES, description="devices whose NLOS rows of Table 3.3 the material stages fit; the others are held out "
                              "(evaluated, never fitted). A held-out fit never writes configs/")
+    p3_fit_devices: tuple[Literal["dw3000", "3db", "tdsr"], ...] = Field(
+        ("dw3000", "3db", "tdsr"), description="devices of P3 Table 3 the K-factor stage fits; the others are held out")
     start: Literal["configs", "neutral"] = Field(
         "configs", description="start from the fitted configs, or from NEUTRAL_START (a held-out fit must not start "
                                "from values fitted to what it holds out)")
@@ -382,7 +389,7 @@ class Config(BaseModel):
         False, description="write the held-out fit's parameters and evaluation to "
                            "configs/calibration/table33_holdout.json (what tests/test_generator_vs_seeds.py re-checks)")
 
-    @field_validator("fit_devices", mode="before")
+    @field_validator("fit_devices", "p3_fit_devices", mode="before")
     @classmethod
     def _split_devices(cls, v: Any) -> Any:
         if isinstance(v, str):
@@ -404,13 +411,13 @@ class Config(BaseModel):
 
 def run(cfg: Config, out: Path, quick: bool = False) -> Report:  # noqa: ARG001 - out: the registry writes
     """Run the stages in order; write configs/ only when ``cfg.dry_run`` is False."""
-    held = [d for d in DEVICES if d not in cfg.fit_devices]
+    held = [d for d in DEVICES if d not in cfg.fit_devices] + [d for d in P3_TABLE_3 if d not in cfg.p3_fit_devices]
     if held and not cfg.dry_run:
         raise ConfigError(f"a held-out fit (fit_devices={list(cfg.fit_devices)}) never writes configs/: drop --no-dry-run")
     if held and cfg.start != "neutral":
         raise ConfigError("a held-out fit must start from neutral values (start: neutral): the configs were fitted "
                           f"to the held-out rows of {held}")
-    fit = Fit(quick, cfg.fit_devices, cfg.start)
+    fit = Fit(quick, cfg.fit_devices, cfg.start, cfg.p3_fit_devices)
     history, written = [], []
     for name in cfg.stages:
         if name == "los":
@@ -427,13 +434,15 @@ def run(cfg: Config, out: Path, quick: bool = False) -> Report:  # noqa: ARG001 
     if not cfg.dry_run:
         print("configs updated", file=sys.stderr, flush=True)
     data = {"stages": fit.record["stages"], "history": history, "k0_db": fit.k0_db, "written": written,
-            "dry_run": cfg.dry_run, "fit_devices": list(cfg.fit_devices), "start": cfg.start}
+            "dry_run": cfg.dry_run, "fit_devices": list(cfg.fit_devices), "p3_fit_devices": list(cfg.p3_fit_devices),
+            "start": cfg.start}
     if held:
         data["evaluation"] = evaluate(fit)
         data["parameters"] = parameters(fit)
         if cfg.holdout_record:
             rec = config_dir() / "calibration" / "table33_holdout.json"
-            rec.write_text(json.dumps({"fit_devices": list(cfg.fit_devices), "start": cfg.start, "quick": quick,
+            rec.write_text(json.dumps({"fit_devices": list(cfg.fit_devices), "p3_fit_devices": list(cfg.p3_fit_devices),
+                                       "start": cfg.start, "quick": quick,
                                        "parameters": data["parameters"], "evaluation": data["evaluation"]},
                                       indent=2) + "\n")
             data["written"] = [str(rec)]
