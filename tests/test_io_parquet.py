@@ -74,6 +74,21 @@ def test_bytes_are_deterministic(tmp_path, frame):
     assert write_parquet(chunked, tmp_path / "d.parquet").read_bytes() == a
 
 
+def test_cir_lists_are_stored_plain_and_the_rest_compressed(tmp_path, frame):
+    # issue 18: float waveforms don't compress (zstd kept ~95 % of their bytes) and their min/max
+    # statistics serve no reader, so they are written plain and without statistics (the writer's time
+    # per CIR row measured 38.5 -> 26.3 us); every other column keeps zstd and its statistics
+    import pyarrow.parquet as pq
+
+    path = write_parquet(frame, tmp_path / "a.parquet")
+    rg = pq.ParquetFile(path).metadata.row_group(0)
+    cols = {rg.column(i).path_in_schema.split(".")[0]: rg.column(i) for i in range(rg.num_columns)}
+    for name in ("cir_re", "cir_im"):
+        assert cols[name].compression == "UNCOMPRESSED" and cols[name].statistics is None, name
+    for name in ("measured_distance_m", "anchor_id", "time_s"):
+        assert cols[name].compression == "ZSTD" and cols[name].statistics is not None, name
+
+
 def test_column_selection(tmp_path, frame):
     path = write_parquet(frame, tmp_path / "a.parquet")
     back = read_parquet(path, columns=["cir_im", "epoch"])

@@ -69,6 +69,8 @@ __all__ = [
 ROW_GROUP_SIZE = 8192
 #: zstd level (fixed for the same reason)
 ZSTD_LEVEL = 3
+#: columns written uncompressed and without statistics (sampled float waveforms; see _write_table)
+RAW_COLUMNS = frozenset({"cir_re", "cir_im"})
 MANIFEST_NAME = "manifest.json"
 _FORMAT = "uwbml.shards"
 _FORMAT_VERSION = 1
@@ -114,16 +116,21 @@ def _write_table(table: pa.Table, path: Path) -> None:
         {b"uwbml.contract_version": str(CONTRACT_VERSION).encode()}
     )
     strings = [f.name for f in table.schema if pa.types.is_string(f.type)]
+    # sampled float waveforms (the CIR lists) do not compress (zstd keeps ~95 % of their bytes) and
+    # their min / max statistics serve no reader: stored plain, without statistics, they cost the
+    # writer a fraction of the time; every other column is zstd-compressed with statistics
+    raw = [f.name for f in table.schema if f.name in RAW_COLUMNS]
+    codec = {f.name: ("none" if f.name in raw else "zstd") for f in table.schema}
     tmp = _atomic_target(path)
     try:
         pq.write_table(
             table,
             tmp,
             row_group_size=ROW_GROUP_SIZE,
-            compression="zstd",
-            compression_level=ZSTD_LEVEL,
+            compression=codec,
+            compression_level={n: ZSTD_LEVEL for n, c in codec.items() if c == "zstd"} or None,
             use_dictionary=strings,
-            write_statistics=True,
+            write_statistics=[f.name for f in table.schema if f.name not in raw],
             version="2.6",
             data_page_version="1.0",
             write_page_index=False,
