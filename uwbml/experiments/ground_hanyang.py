@@ -18,7 +18,8 @@ they are reported before (smooth ground) and after (fitted roughness).
 
 Writes DIR/report.json (``grid``: the fit loss per roughness; ``fitted_roughness_m``;
 ``cells``: per height and distance, measured and simulated outlier share and IQR before and after;
-``summary``: fit and held-out heights before and after) and DIR/report.md.
+``summary``: fit and held-out heights before and after), DIR/report.md and DIR/figures/ground_hanyang.png
+(with the ``[plot]`` extra).
 
 Usage::
 
@@ -181,7 +182,47 @@ def run(cfg: Config, out: Path, quick: bool = False) -> Report:  # noqa: ARG001 
             "cells": cells.to_dict(orient="records"),
             "settings": {"quick": quick, "positions_per_cell": n_pos, "repeats": rep, "outlier_m": OUTLIER_M,
                          "device": "dw1000", "environment": "outdoor_los"}}
+    from ..extras import MissingExtraError
+
+    try:
+        data["figures"] = figure(data, out)
+    except MissingExtraError as exc:  # matplotlib is the [plot] extra
+        data["figures"], data["figures_skipped"] = [], str(exc)
     return Report("ground_hanyang", data, markdown(data))
+
+
+def figure(rep: dict, out: Path) -> list[str]:
+    """Per held-out height: failed share and median error vs distance, measured / smooth / rough ground."""
+    from ..extras import require
+
+    require("matplotlib", "the ground_hanyang figure")
+    from matplotlib.figure import Figure
+
+    c = pd.DataFrame(rep["cells"])
+    hs = rep["held_out_heights_m"]
+    fig = Figure(figsize=(3.0 * len(hs), 5.2), constrained_layout=True)
+    axes = fig.subplots(2, len(hs), sharex=True, sharey="row", squeeze=False)
+    for j, h in enumerate(hs):
+        x = c[c["height_m"] == h].sort_values("distance_m")
+        top, bot = axes[0, j], axes[1, j]
+        top.plot(x["distance_m"], 100 * x["failed_share_before"], "C3.-", lw=1, label="smooth ground")
+        top.plot(x["distance_m"], 100 * x["failed_share_after"], "C0.-", lw=1,
+                 label=f"roughness {rep['fitted_roughness_m']:.2f} m")
+        top.plot(x["distance_m"], 100 * x["failed_share_meas"], "k.", label="Hanyang")
+        top.set_title(f"anchor {h:.3g} m (held out)", fontsize=9)
+        off = rep["summary"][1]["median_offset_m"]
+        bot.plot(x["distance_m"], x["median_meas_m"] - off, "k.", label="Hanyang - offset")
+        bot.plot(x["distance_m"], x["median_m_after"], "C0-", lw=1, label="simulated (rough)")
+        bot.set_xlabel("horizontal distance (m)")
+    axes[0, 0].set_ylabel("ranges lost or > 0.5 m off (%)")
+    axes[1, 0].set_ylabel("median error (m)")
+    axes[1, 0].set_ylim(-0.3, 0.6)
+    axes[0, 0].legend(fontsize=7)
+    axes[1, 0].legend(fontsize=7)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    path = out / "figures" / "ground_hanyang.png"
+    fig.savefig(path, dpi=110)
+    return [str(path.relative_to(out))]
 
 
 def _median_agreement(c: pd.DataFrame) -> dict:
