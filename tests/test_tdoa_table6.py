@@ -24,10 +24,12 @@ def test_quick_table6_rotating_initiators_beat_fixed(tmp_path):
         assert cell[(pos, 10, "fi_cr")]["paper_p95_cm"] is not None
     # issue 19: where the gap to P6 is.  LOS at P1 matches P6 Table 5 (quick run: mean squared log
     # ratio 0.014, ratios 0.77-1.16; 0.05 allows ratios of 0.8-1.25 throughout), so the Table 6 gap
-    # is the obstruction: fitted on P1 (one panel) its misfit falls 1.64 -> 0.04 (bound: a tenth), and
-    # on P4 (held out: two panels) 0.63 -> 0.36
+    # is the obstruction: fitted on P1 (one panel) its misfit falls 1.64 -> 0.04 (bound: a tenth).
+    # P4 (held out: two panels) is not predicted: with the P1 obstruction every P4 median is below
+    # P6's (full run 0.37-0.71x), i.e. an obstructed link costs more at P4 than at P1
     ol = json.loads((tmp_path / "report.json").read_text())["obstruction_loop"]
     assert ol["los_misfit"] < 0.05
     assert ol["fitted"]["p1_misfit"] < ol["default"]["p1_misfit"] / 10
-    assert ol["fitted"]["p4_misfit"] < ol["default"]["p4_misfit"]
     assert ol["fitted_delta_m"][0] + ol["fitted_delta_m"][1] < sum(ol["default"]["delta_m"])
+    assert all(r["p50_cm"] < r["paper_p50_cm"] for r in ol["fitted"]["p4"])
+    assert all(r["p50_cm"] > r["paper_p50_cm"] for r in ol["default"]["p4"])  # the unfitted one overshoots

@@ -69,14 +69,15 @@ def log_misfit(rows: list[dict]) -> float:
     return float(np.mean(np.square(r)))
 
 
-def obstruction_loop(n_ep: int, slots: int, seed: int) -> dict:
+def obstruction_loop(n_ep: int, slots: int, seed: int, *, quick: bool = False) -> dict:
     """Issue 19 item 3: trace P6 Table 6's gap.  (1) LOS at P1 against P6 Table 5: is the gap there
     already?  (2) The obstruction's extra path fitted on Table 6's P1 rows (one panel, A1) by a
     grid search; (3) Table 6's P4 rows (held out: two panels, several anchors) before and after."""
     los = _cells("LOS-P1", n_ep, slots, seed, schemes=("fi_fr", "ci_cr"))
     grid = []
-    for dm in DELTA_GRID_M:
-        for ds in SPREAD_GRID_M:
+    step = 2 if quick else 1  # quick: every other grid value (9 of 25, the full run's optimum among them)
+    for dm in DELTA_GRID_M[::step]:
+        for ds in SPREAD_GRID_M[::step]:
             grid.append({"delta_m": dm, "delta_spread_m": ds,
                          "p1_misfit": log_misfit(_cells("P1", n_ep, slots, seed + 100, delta=(dm, ds)))})
     best = min(grid, key=lambda g: g["p1_misfit"])
@@ -121,7 +122,7 @@ def run(cfg: Config, out: Path, quick: bool = False) -> Report:  # noqa: ARG001 
                              "p50_cm": 100 * r["p50_err_m"], "p95_cm": 100 * r["p95_err_m"], "mean_cm": 100 * r["mean_err_m"],
                              "paper_p50_cm": paper[0] if paper else None, "paper_p95_cm": paper[1] if paper else None})
     data = {"p6_table6": rows, "episodes": n_ep, "slots_per_episode": slots, "seed": cfg.seed,
-            "obstruction_loop": obstruction_loop(n_ep, slots, cfg.seed)}
+            "obstruction_loop": obstruction_loop(n_ep, slots, cfg.seed, quick=quick)}
     return Report("tdoa_table6", data, markdown(data))
 
 
