@@ -46,7 +46,7 @@ from uwbml.errors import ConfigError
 from uwbml.io.derived import derived_columns
 from uwbml.io.labels import as_labels
 from uwbml.sim.effects import apply_effects, build_effects
-from uwbml.sim.effects.fitted import WALL_CLOCK_S
+from uwbml.sim.effects.fitted import WALL_CLOCK_S, time_anchors
 from uwbml.sim.links import LinkBatch
 
 from ..errors import InvalidValueError
@@ -117,9 +117,7 @@ class RangeModel:
             p = e.get("params") or {}
             if p.get("covariate") != "time_s":
                 continue
-            times = [*p.get("knots", []), *p.get("cuts", []), *(p.get("change") or {}).values(),
-                     p.get("default_change"), p.get("t_ref_s") if p.get("mechanism") == "drift" else None]
-            if any(t is not None and float(t) > WALL_CLOCK_S for t in times):
+            if np.any(time_anchors(p) > WALL_CLOCK_S):
                 out.append(str(e.get("label") or e["name"]))
         return out
 

@@ -389,19 +389,10 @@ class Config(BaseModel):
         False, description="write the held-out fit's parameters and evaluation to "
                            "configs/calibration/table33_holdout.json (what tests/test_generator_vs_seeds.py re-checks)")
 
-    @field_validator("fit_devices", "p3_fit_devices", mode="before")
-    @classmethod
-    def _split_devices(cls, v: Any) -> Any:
-        if isinstance(v, str):
-            v = [v]
-        if isinstance(v, (list, tuple)):
-            return tuple(s.strip() for item in v for s in (item.split(",") if isinstance(item, str) else [item]) if s != "")
-        return v
-
-    @field_validator("stages", mode="before")
+    @field_validator("stages", "fit_devices", "p3_fit_devices", mode="before")
     @classmethod
     def _split_commas(cls, v: Any) -> Any:
-        # the old script's --stages was one comma-separated string
+        # the old script's --stages was one comma-separated string (the device lists take the same)
         if isinstance(v, str):
             v = [v]
         if isinstance(v, (list, tuple)):

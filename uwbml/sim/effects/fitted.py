@@ -25,7 +25,8 @@ formulas as :func:`uwbml.io.derived.derived_columns`.
 
 from __future__ import annotations
 
-from typing import Literal
+from collections.abc import Mapping
+from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
@@ -44,6 +45,7 @@ __all__ = [
     "link_covariate",
     "hat_basis",
     "check_time_base",
+    "time_anchors",
     "TIME_COLUMNS",
     "WALL_CLOCK_S",
 ]
@@ -248,6 +250,18 @@ TIME_COLUMNS = ("time_s", "time_in_session_s")
 WALL_CLOCK_S = 1e8
 
 
+def time_anchors(params: Mapping[str, Any]) -> np.ndarray:
+    """An effect's own times, from its parameters: a curve's ``knots``, a lookup's ``cuts``, a step's
+    ``change`` times and ``default_change``, a drift's ``t_ref_s`` (s; meaningful when its covariate
+    is a time column)."""
+    vals = [*params.get("knots", ()), *params.get("cuts", ()), *(params.get("change") or {}).values()]
+    if params.get("default_change") is not None:
+        vals.append(params["default_change"])
+    if params.get("mechanism") == "drift" and params.get("t_ref_s") is not None:
+        vals.append(params["t_ref_s"])
+    return np.asarray(vals, float)
+
+
 def check_time_base(what: str, covariate: str | None, anchors, t) -> None:
     """Refuse an effect fitted on wall-clock times applied to relative times (and back).
 
@@ -314,7 +328,7 @@ class TabulatedBias(RangeEffect):
             return self.result(vals[inv.reshape(-1)] if uniq.size else np.zeros(len(links)))
         xv = pd.to_numeric(pd.Series(x), errors="coerce").to_numpy(float)
         cuts = np.asarray(p.cuts, float)
-        check_time_base("tabulated_bias", p.covariate, cuts, xv)
+        check_time_base("tabulated_bias", p.covariate, time_anchors(p.model_dump()), xv)
         codes = np.searchsorted(cuts, np.nan_to_num(xv), side="right")
         codes[~np.isfinite(xv)] = cuts.size + 1
         return self.result(np.asarray(p.means_m, float)[codes])

@@ -51,7 +51,7 @@ from pydantic import Field, model_validator
 from ...errors import InvalidValueError
 from ...io.labels import as_labels
 from .base import EffectParams, RangeEffect, register_effect
-from .fitted import TIME_COLUMNS, check_time_base, hat_basis, link_covariate
+from .fitted import TIME_COLUMNS, check_time_base, hat_basis, link_covariate, time_anchors
 
 __all__ = [
     "MECHANISMS",
@@ -246,17 +246,6 @@ class ScopedBias(RangeEffect):
                 raise InvalidValueError("regions.ellipse must be [cx, cy, ax, ay] with positive half-axes")
             return self
 
-    def time_anchors_s(self) -> np.ndarray:
-        """The effect's own times (a drift's ``t_ref_s``, a step's change times, a curve's knots)
-        when its covariate is a time column; empty otherwise."""
-        p = self.params
-        if p.covariate not in TIME_COLUMNS:
-            return np.zeros(0)
-        vals = list(p.knots) + list(p.change.values())
-        vals += [p.t_ref_s] if p.mechanism == "drift" else []
-        vals += [p.default_change] if p.default_change is not None else []
-        return np.asarray(vals, float)
-
     def apply(self, links, device, rng=None, *, state=None):
         p = self.params
         n = len(links)
@@ -275,7 +264,7 @@ class ScopedBias(RangeEffect):
         coef = np.asarray(coef_vals, float).reshape(len(coef_vals), -1)[inv]
         x = None if p.mechanism == "offset" else cov(p.covariate or "tag_x_m").astype(float)
         if x is not None and p.covariate in TIME_COLUMNS:
-            check_time_base(f"scoped_bias {p.mechanism}", p.covariate, self.time_anchors_s(), x)
+            check_time_base(f"scoped_bias {p.mechanism}", p.covariate, time_anchors(p.model_dump()), x)
         change = None
         if p.mechanism == "step":
             ch, cinv = _lookup(levels, p.change, np.nan if p.default_change is None else p.default_change)
