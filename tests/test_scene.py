@@ -91,6 +91,26 @@ def test_wall_misses_parallel_short_and_endpoint_paths():
     np.testing.assert_array_equal(length[:, 0], 0.0)
 
 
+def test_unbounded_walls_skip_the_height_test_without_changing_a_value():
+    """Walls of unbounded height skip the crossing-height test: the same crossings and lengths,
+    bit for bit, as walls bounded far outside the paths; a path with a NaN height keeps the test
+    (it crosses nothing either way)."""
+    rng = np.random.default_rng(5)
+    starts = rng.uniform(-5, 5, (400, 3))
+    ends = rng.uniform(-5, 5, (400, 3))
+    w0, w1 = rng.uniform(-5, 5, (12, 2)), rng.uniform(-5, 5, (12, 2))
+    thick = rng.uniform(0.1, 0.3, 12)
+    free = wall_crossings(starts, ends, w0, w1, np.tile([-np.inf, np.inf], (12, 1)), thick)
+    tall = wall_crossings(starts, ends, w0, w1, np.tile([-1e6, 1e6], (12, 1)), thick)
+    assert 0 < free[0].sum() < free[0].size  # some cross, some do not
+    for a, b in zip(free, tall, strict=True):
+        np.testing.assert_array_equal(a, b, strict=True)
+    ends[0, 2] = np.nan
+    crossed, length = wall_crossings(starts, ends, w0, w1, np.tile([-np.inf, np.inf], (12, 1)), thick)
+    assert not crossed[0].any() and not length[0].any()
+    np.testing.assert_array_equal(crossed[1:], free[0][1:])
+
+
 def test_cylinder_chord_through_the_axis_is_the_diameter():
     chords = cylinder_chords(
         np.array([[0.0, 0.0, 1.0], [0.0, 0.3, 1.0], [0.0, 0.0, 2.0]]),

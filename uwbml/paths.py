@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import os
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 
@@ -29,6 +30,7 @@ def repo_root() -> Path:
     return Path(__file__).resolve().parents[1]
 
 
+@lru_cache(maxsize=1)  # the package does not move while it is imported (resources.files costs ~0.1 ms)
 def package_config_dir() -> Path:
     """The configs shipped inside the package."""
     base = resources.files("uwbml") / "configs"

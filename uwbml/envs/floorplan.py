@@ -373,7 +373,7 @@ def walk(
         nxt: list[np.ndarray] = []
         doors = np.flatnonzero((plan.door_rooms == room).any(axis=1))
         if doors.size and gen.random() < p_change_room:
-            d = int(gen.choice(doors))
+            d = int(doors[gen.integers(0, len(doors))])  # gen.choice(doors)'s draw, without its overhead
             sign = 1.0 if plan.door_rooms[d, 0] == room else -1.0
             n = plan.door_normal[d] * sign
             nxt += [plan.doors[d] - _DOOR_APPROACH_M * n, plan.doors[d], plan.doors[d] + _DOOR_APPROACH_M * n]
@@ -467,15 +467,21 @@ def link_obstructions(
     rank = np.where(crossed, plan.wall_rank, len(MATERIAL_PRIORITY)).min(axis=1)
     n_human = np.zeros(len(a), dtype=np.int64)
     chord_sum = np.zeros(len(a))
-    origin = np.zeros((1, 2))
-    radius = np.array([person_radius_m])
-    z = np.array([[0.0, person_height_m]])
-    for p in range(people.shape[1]):  # few people; each in its own frame (it moves every epoch)
-        shift = np.zeros((len(a), 3))
-        shift[:, :2] = np.repeat(people[:, p], n_a, axis=0)
-        chord = cylinder_chords(a - shift, t - shift, origin, radius, z)[:, 0]
-        n_human += chord > 0
-        chord_sum += chord
+    n_p = people.shape[1]
+    if n_p:
+        # every person in its own frame (it moves every epoch): the path's ends minus the
+        # person's floor position, one cylinder at the origin.  All (link, person) pairs go
+        # through one call: the same elementwise operations as one call per person, so the
+        # same values; the sums over people stay in person order
+        shift = np.zeros((len(a), n_p, 3))
+        shift[..., :2] = np.repeat(people, n_a, axis=0)
+        chords = cylinder_chords(
+            (a[:, None, :] - shift).reshape(-1, 3), (t[:, None, :] - shift).reshape(-1, 3),
+            np.zeros((1, 2)), np.array([person_radius_m]), np.array([[0.0, person_height_m]]),
+        ).reshape(len(a), n_p)
+        for p in range(n_p):
+            n_human += chords[:, p] > 0
+            chord_sum += chords[:, p]
     rank = np.where(n_human > 0, np.minimum(rank, _HUMAN_RANK), rank)
     shape = (n_t, n_a)
     return LinkGeometry(

@@ -66,16 +66,13 @@ def wall_crossings(
         u = _cross2(rel, d2) / safe  # fraction along the wall
         s_tol = _GEOM_TOL_M / len_d2
         u_tol = _GEOM_TOL_M / len_e
-        z_cross = p0[..., 2] + s * d3[..., 2]
-        crossed = (
-            ~parallel
-            & (s > s_tol)
-            & (s < 1.0 - s_tol)
-            & (u >= -u_tol)
-            & (u <= 1.0 + u_tol)
-            & (z_cross >= z[..., 0])
-            & (z_cross <= z[..., 1])
-        )
+        crossed = ~parallel & (s > s_tol) & (s < 1.0 - s_tol) & (u >= -u_tol) & (u <= 1.0 + u_tol)
+        # walls of unbounded height pass every finite crossing height; a crossing with a finite
+        # s (all those kept: s > s_tol) is at a finite height when the ends' heights are finite
+        unbounded = bool(np.all(z[..., 0] == -np.inf) and np.all(z[..., 1] == np.inf))
+        if not (unbounded and np.isfinite(p0[..., 2]).all() and np.isfinite(d3[..., 2]).all()):
+            z_cross = p0[..., 2] + s * d3[..., 2]
+            crossed &= (z_cross >= z[..., 0]) & (z_cross <= z[..., 1])
         # |cos| of the angle between the path and the wall's horizontal normal
         cos_inc = np.abs(denom) / (len_e * len_d3)
         length = np.minimum(np.asarray(thickness_m, dtype=float)[None, :] / cos_inc, len_d3)
